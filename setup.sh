@@ -1,0 +1,25 @@
+#!/usr/bin/env bash
+# Set up AquaJEPA on a fresh Debian machine with Python 3.11: system libraries for headless
+# rendering, a virtual environment at .venv, and the package (with test tools when --dev).
+# Safe to rerun: each step is skipped when already done.
+set -euo pipefail
+cd "$(dirname "$0")"
+extras=""
+[[ "${1:-}" == "--dev" ]] && extras="[dev]"
+
+# Headless rendering (OSMesa on CPU); Chromium only for the report's browser test.
+need=()
+dpkg -s libosmesa6 >/dev/null 2>&1 || need+=(libosmesa6)
+[[ -n "$extras" ]] && ! command -v chromium >/dev/null 2>&1 && need+=(chromium)
+if ((${#need[@]})); then
+  SUDO=""; [[ $(id -u) -ne 0 ]] && SUDO="sudo"
+  $SUDO apt-get update -qq && $SUDO DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${need[@]}" >/dev/null
+fi
+
+PY=${PYTHON:-python3.11}
+command -v "$PY" >/dev/null 2>&1 || PY=python3
+[[ -x .venv/bin/python ]] || "$PY" -m venv .venv
+# CPU torch pinned first: an unpinned torch pulls a multi-GB CUDA build. GPU users: set
+# AQUAJEPA_TORCH="torch" (or a CUDA wheel spec) before running this script.
+.venv/bin/pip install -q --disable-pip-version-check "${AQUAJEPA_TORCH:-torch==2.13.0}"
+.venv/bin/pip install -q --disable-pip-version-check -e ".${extras}"

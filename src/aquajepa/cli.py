@@ -1,0 +1,31 @@
+"""The single ``aquajepa`` command. Each stage registers its own sub-commands."""
+
+from __future__ import annotations
+
+import typer
+
+from aquajepa.control import commands as control_commands
+from aquajepa.data import commands as data_commands
+from aquajepa.evaluation import commands as evaluation_commands
+from aquajepa.models import commands as models_commands
+from aquajepa.pipeline import commands as pipeline_commands
+from aquajepa.sim import commands as sim_commands
+from aquajepa.train import commands as train_commands
+
+app = typer.Typer(no_args_is_help=True, add_completion=False, help=__doc__)
+
+for stage in (sim_commands, data_commands, models_commands, train_commands, control_commands,
+              evaluation_commands, pipeline_commands):
+    stage.register(app)
+
+
+@app.command("version")
+def version() -> None:
+    """Print the package version."""
+    from aquajepa import __version__
+
+    typer.echo(__version__)
+
+
+def main() -> None:
+    app()

@@ -1,0 +1,1 @@
+"""sim stage (being written by the lead)."""
