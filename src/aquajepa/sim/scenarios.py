@@ -1,0 +1,174 @@
+"""Scenario specification, the paper's 120-scenario factorial design and training randomization."""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from dataclasses import asdict, dataclass, field, replace
+
+import numpy as np
+
+from aquajepa.sim.scene import EVALUATION_LAYOUTS, TRAINING_LAYOUTS, check_layout_name
+from aquajepa.sim.water import check_jerlov
+
+JERLOV_LEVELS: tuple[float, ...] = (0.10, 0.15, 0.20, 0.25)
+REGIMES: tuple[str, ...] = ("nominal", "shifted")
+NOMINAL_CURRENT = 0.08  # m/s
+SHIFTED_CURRENT = 0.18  # m/s
+SHIFTED_EFFICIENCY = (0.82, 0.88)  # horizontal thrusters, uniform per thruster
+EVALUATION_DURATION = 55.0  # s
+DVL_LOSS_WINDOWS: tuple[tuple[float, float], ...] = ((10.0, 15.0), (25.0, 30.0), (40.0, 45.0))
+TRAINING_MAX_CURRENT = 0.12  # m/s: keeps the 0.18 m/s shift out of training data
+
+
+@dataclass(frozen=True)
+class Lighting:
+    """Scene lighting: ``ambient`` and ``sun`` intensities in [0, 1], sun direction (rad), and the
+    vehicle lamp intensity in [0, 1]."""
+
+    ambient: float = 0.25
+    sun: float = 0.5
+    sun_azimuth: float = 0.6
+    sun_elevation: float = 1.2
+    lamp: float = 0.6
+
+    @staticmethod
+    def from_seed(seed: int) -> Lighting:
+        rng = np.random.default_rng([int(seed), 11])
+        return Lighting(ambient=float(rng.uniform(0.25, 0.45)), sun=float(rng.uniform(0.3, 0.7)),
+                        sun_azimuth=float(rng.uniform(-math.pi, math.pi)),
+                        sun_elevation=float(rng.uniform(0.9, 1.45)), lamp=float(rng.uniform(0.4, 0.9)))
+
+
+def _stable_seed(text: str) -> int:
+    return int.from_bytes(hashlib.sha256(text.encode()).digest()[:4], "little")
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """Everything that defines one episode's world. The same scenario builds the same world.
+
+    ``current_heading`` is the direction the water flows towards (rad, CCW from east);
+    ``thruster_efficiency`` multiplies each thruster's thrust (8, order of ``vehicle.THRUSTER_NAMES``);
+    ``initial_pose`` (x, y, z, yaw) overrides the layout's start; ``dvl_loss_windows`` are
+    [start, end) in s where the DVL reports no lock.
+    """
+
+    layout: str
+    jerlov: float = 0.10
+    current_speed: float = 0.0
+    current_heading: float = 0.0
+    thruster_efficiency: tuple[float, ...] = (1.0,) * 8
+    initial_pose: tuple[float, float, float, float] | None = None
+    lighting: Lighting | None = None
+    seed: int = 0
+    duration: float = 30.0
+    dvl_loss_windows: tuple[tuple[float, float], ...] = ()
+    scenario_id: str = field(default="")
+
+    def __post_init__(self) -> None:
+        check_layout_name(self.layout)
+        check_jerlov(self.jerlov)
+        _check_finite_range("current_speed", self.current_speed, 0.0, 2.0)
+        _check_finite_range("current_heading", self.current_heading, -1e3, 1e3)
+        if len(self.thruster_efficiency) != 8:
+            raise ValueError(f"thruster_efficiency: needs 8 values, got {len(self.thruster_efficiency)}")
+        for i, e in enumerate(self.thruster_efficiency):
+            _check_finite_range(f"thruster_efficiency[{i}]", e, 0.0, 1.5)
+        if self.initial_pose is not None:
+            if len(self.initial_pose) != 4 or not all(math.isfinite(float(v)) for v in self.initial_pose):
+                raise ValueError(f"initial_pose: needs 4 finite values (x, y, z, yaw), got {self.initial_pose!r}")
+            if self.initial_pose[2] >= 0.0:
+                raise ValueError(f"initial_pose: z must be below the surface (< 0), got {self.initial_pose[2]}")
+        if not isinstance(self.duration, int | float) or not math.isfinite(self.duration) or self.duration <= 0:
+            raise ValueError(f"duration: must be a positive number of seconds, got {self.duration!r}")
+        for i, window in enumerate(self.dvl_loss_windows):
+            if len(window) != 2 or not (0.0 <= window[0] < window[1]):
+                raise ValueError(f"dvl_loss_windows[{i}]: needs (start, end) with 0 <= start < end, got {window!r}")
+        if not self.scenario_id:
+            object.__setattr__(self, "scenario_id", f"{self.layout}/j{self.jerlov:.2f}/s{self.seed}")
+        object.__setattr__(self, "thruster_efficiency", tuple(float(e) for e in self.thruster_efficiency))
+        object.__setattr__(self, "dvl_loss_windows", tuple((float(a), float(b)) for a, b in self.dvl_loss_windows))
+
+    @property
+    def resolved_lighting(self) -> Lighting:
+        return self.lighting if self.lighting is not None else Lighting.from_seed(self.seed)
+
+    def dvl_lost(self, time: float) -> bool:
+        """True while ``time`` (s) lies inside a scheduled DVL-loss window."""
+        return any(start <= time < end for start, end in self.dvl_loss_windows)
+
+    def to_dict(self) -> dict:
+        """JSON-able dict; ``Scenario.from_dict`` inverts it."""
+        d = asdict(self)
+        d["thruster_efficiency"] = list(self.thruster_efficiency)
+        d["initial_pose"] = None if self.initial_pose is None else list(self.initial_pose)
+        d["dvl_loss_windows"] = [list(w) for w in self.dvl_loss_windows]
+        return d
+
+    @staticmethod
+    def from_dict(d: dict) -> Scenario:
+        d = dict(d)
+        if d.get("lighting") is not None:
+            d["lighting"] = Lighting(**d["lighting"])
+        if d.get("initial_pose") is not None:
+            d["initial_pose"] = tuple(d["initial_pose"])
+        d["thruster_efficiency"] = tuple(d.get("thruster_efficiency", (1.0,) * 8))
+        d["dvl_loss_windows"] = tuple(tuple(w) for w in d.get("dvl_loss_windows", ()))
+        return Scenario(**d)
+
+    def with_changes(self, **changes) -> Scenario:
+        return replace(self, **changes)
+
+
+def _check_finite_range(name: str, value, low: float, high: float) -> None:
+    if not isinstance(value, int | float) or not math.isfinite(value) or not low <= value <= high:
+        raise ValueError(f"{name}: must be a finite number in [{low}, {high}], got {value!r}")
+
+
+def scenario_cell(scenario: Scenario) -> str:
+    """The factor cell ``layout/jerlov/regime`` of a factorial scenario id."""
+    return scenario.scenario_id.rsplit("/", 1)[0]
+
+
+def factorial_scenarios(replicates: int = 5, duration: float = EVALUATION_DURATION,
+                        dvl_loss_windows: tuple[tuple[float, float], ...] = DVL_LOSS_WINDOWS) -> list[Scenario]:
+    """The paper's closed-loop design: 3 layouts x 4 Jerlov x 2 regimes x ``replicates``.
+
+    Ids are ``layout/j0.10/regime/r<k>`` and stable. A replicate fixes the obstacle jitter,
+    initial pose offset, current heading and lighting; they are shared by both regimes and all
+    Jerlov levels of that (layout, replicate), so cells differ only in their factors.
+    """
+    if replicates < 1:
+        raise ValueError(f"replicates: must be >= 1, got {replicates}")
+    scenarios = []
+    for layout in EVALUATION_LAYOUTS:
+        for jerlov in JERLOV_LEVELS:
+            for regime in REGIMES:
+                for rep in range(replicates):
+                    seed = _stable_seed(f"{layout}/r{rep}")
+                    rng = np.random.default_rng([seed, 3])
+                    heading = float(rng.uniform(-math.pi, math.pi))
+                    efficiencies = rng.uniform(*SHIFTED_EFFICIENCY, size=4)
+                    if regime == "shifted":
+                        current, eff = SHIFTED_CURRENT, (*efficiencies.tolist(), 1.0, 1.0, 1.0, 1.0)
+                    else:
+                        current, eff = NOMINAL_CURRENT, (1.0,) * 8
+                    scenarios.append(Scenario(
+                        layout=layout, jerlov=jerlov, current_speed=current, current_heading=heading,
+                        thruster_efficiency=eff, seed=seed, duration=duration,
+                        dvl_loss_windows=dvl_loss_windows,
+                        scenario_id=f"{layout}/j{jerlov:.2f}/{regime}/r{rep}"))
+    return scenarios
+
+
+def sample_training_scenario(seed: int, duration: float = 30.0) -> Scenario:
+    """One randomized training scenario: a training layout family, its obstacles and pose, the
+    lighting, one of the four Jerlov levels, a current of at most 0.12 m/s in any direction, and
+    nominal actuators. No scheduled DVL loss (the robust methods drop the DVL in training)."""
+    rng = np.random.default_rng([int(seed), 5])
+    layout = TRAINING_LAYOUTS[int(rng.integers(len(TRAINING_LAYOUTS)))]
+    return Scenario(layout=layout, jerlov=float(JERLOV_LEVELS[int(rng.integers(4))]),
+                    current_speed=float(rng.uniform(0.0, TRAINING_MAX_CURRENT)),
+                    current_heading=float(rng.uniform(-math.pi, math.pi)), seed=int(seed), duration=duration,
+                    scenario_id=f"train/{layout}/s{seed}")

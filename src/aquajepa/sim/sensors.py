@@ -1,0 +1,265 @@
+"""Sensors at 10 Hz: RGB camera through water, forward-looking imaging sonar, IMU, DVL, pressure.
+
+Every noise draw comes from a generator keyed by (scenario seed, step, sensor), so an
+observation depends only on the scenario, the actions and the step, never on which earlier
+steps were rendered.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from aquajepa.sim import gl
+from aquajepa.sim.water import jerlov_coefficients
+
+SEABED_REFLECTIVITY = 0.5
+_STREAMS = {"camera": 1, "sonar": 2, "imu": 3, "dvl": 4, "pressure": 5}
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    """Sensor settings. Image sizes in pixels; angles in degrees; ranges in m; noise as std."""
+
+    image_height: int = 96
+    image_width: int = 128
+    camera_fovy: float = 60.0
+    camera_noise: float = 0.01  # per-pixel Gaussian, fraction of full scale
+    light_falloff_distance: float = 3.0  # m, lamp spreading (1 + (d / d0)^2)^-1
+    backscatter_gain: float = 1.0
+    sonar_beams: int = 96
+    sonar_bins: int = 128
+    sonar_elevation_rays: int = 16
+    sonar_horizontal_fov: float = 130.0
+    sonar_vertical_fov: float = 20.0
+    sonar_tilt: float = 12.0  # degrees down
+    sonar_min_range: float = 0.5
+    sonar_max_range: float = 10.0
+    sonar_gain: float = 1.1
+    sonar_noise_multiplicative: float = 0.01
+    sonar_noise_additive: float = 0.02
+    sonar_speckle: float = 0.3  # share of Rayleigh speckle on returns
+    gyro_noise: float = 0.002  # rad/s
+    accel_noise: float = 0.02  # m/s^2
+    orientation_noise: float = 0.001  # rad, small-angle
+    dvl_beam_angle: float = 30.0  # degrees from vertical
+    dvl_max_range: float = 30.0
+    dvl_noise_fraction: float = 0.005
+    dvl_noise_floor: float = 0.0015  # m/s
+    pressure_noise: float = 5.0  # Pa
+
+    def __post_init__(self) -> None:
+        for name in ("image_height", "image_width", "sonar_beams", "sonar_bins", "sonar_elevation_rays"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 4:
+                raise ValueError(f"{name}: must be an integer >= 4, got {value!r}")
+        if not 0 < self.sonar_min_range < self.sonar_max_range:
+            raise ValueError("sonar_min_range/sonar_max_range: need 0 < min < max")
+
+
+def noise_rng(seed: int, step: int, sensor: str) -> np.random.Generator:
+    """The generator for one sensor's noise at one step."""
+    return np.random.Generator(np.random.PCG64([int(seed) & 0xFFFFFFFF, int(step), _STREAMS[sensor]]))
+
+
+def gaussian_kernel(size: int = 5, sigma: float = 1.0) -> np.ndarray:
+    x = np.arange(size) - (size - 1) / 2
+    k = np.exp(-0.5 * (x / sigma) ** 2)
+    return k / k.sum()
+
+
+def blur2d(image: np.ndarray, kernel: np.ndarray) -> np.ndarray:
+    """Separable same-size blur with edge padding; ``image`` (H, W)."""
+    r = len(kernel) // 2
+    padded = np.pad(image, r, mode="edge")
+    h, w = image.shape
+    rows = sum(kernel[i] * padded[:, i:i + w] for i in range(len(kernel)))
+    return sum(kernel[i] * rows[i:i + h, :] for i in range(len(kernel)))
+
+
+class Camera:
+    """RGB camera: a clean MuJoCo render plus per-pixel range, then water image formation.
+
+    ``I_c = J_c e^{-c_c d} (s + (1 - s) e^{-c_c d} / (1 + (d/d0)^2)) + B_c (1 - e^{-c_c d}) + n``
+    with c = a + b from the Jerlov coefficient (direct attenuation), s the ambient share of the
+    illumination (the lamp share travels d twice and spreads: artificial-light falloff),
+    B_c = (b_c / c_c) E the veiling light (backscatter; albedo b/c times the scene illumination E),
+    and Gaussian sensor noise n. Range d comes from the same render's depth buffer.
+    """
+
+    def __init__(self, model: mujoco.MjModel, config: SensorConfig, jerlov: float, lighting) -> None:
+        self.config = config
+        self.model = model
+        self.height, self.width = config.image_height, config.image_width
+        self._renderer = gl.OffscreenRenderer(model, self.height, self.width, camera="front", hide_group=1)
+        a, b = jerlov_coefficients(jerlov)
+        self.attenuation = (a + b).astype(np.float32)  # (3,)
+        illumination = lighting.ambient + 0.5 * lighting.sun + 0.4 * lighting.lamp
+        self.veiling = (config.backscatter_gain * (b / (a + b)) * illumination).astype(np.float32)
+        self.ambient_share = float(lighting.ambient + 0.5 * lighting.sun) / float(
+            lighting.ambient + 0.5 * lighting.sun + lighting.lamp)
+        fy = (self.height / 2) / math.tan(math.radians(config.camera_fovy) / 2)
+        ys, xs = np.mgrid[0:self.height, 0:self.width].astype(np.float32)
+        self._ray_factor = np.sqrt(1 + ((xs + 0.5 - self.width / 2) / fy) ** 2
+                                   + ((ys + 0.5 - self.height / 2) / fy) ** 2).astype(np.float32)
+        self._far = float(model.vis.map.zfar * model.stat.extent)
+
+    def render_clean(self, data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
+        """Clean RGB uint8 (H, W, 3) and range along each pixel's ray (H, W) m (inf: no hit)."""
+        rgb, depth = self._renderer.render(data)
+        distance = depth * self._ray_factor
+        distance[depth >= 0.999 * self._far] = np.inf
+        return rgb, distance
+
+    def observe(self, data: mujoco.MjData, rng: np.random.Generator) -> np.ndarray:
+        """Underwater RGB uint8 (H, W, 3)."""
+        rgb, distance = self.render_clean(data)
+        return self.form_image(rgb, distance, rng)
+
+    def form_image(self, rgb: np.ndarray, distance: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Apply water image formation to a clean render; see the class docstring."""
+        d = np.minimum(distance, 1e3)[..., None]
+        transmission = np.exp(-self.attenuation * d)  # (H, W, 3)
+        lamp = (1 - self.ambient_share) / (1 + (d * (1 / self.config.light_falloff_distance)) ** 2)
+        image = rgb * ((1 / 255) * transmission * (self.ambient_share + lamp * transmission))
+        image += self.veiling * (1 - transmission)
+        image += rng.standard_normal(size=image.shape, dtype=np.float32) * self.config.camera_noise
+        return (np.clip(image, 0.0, 1.0) * 255 + 0.5).astype(np.uint8)
+
+    def close(self) -> None:
+        self._renderer.close()
+
+
+class Sonar:
+    """Forward-looking imaging sonar from a ray fan (bearing x elevation), Stonefish-style.
+
+    Per ray: intensity = clamp(n . (-ray), 0, 1) x reflectivity. Per beam, returns are binned by
+    range; a bin holds the taper-weighted mean of the rays that land in it (the taper fades the
+    top and bottom 20 % of the vertical fan); then per-beam multiplicative noise N(1, s_mul),
+    Rayleigh speckle on the returns, a Gaussian blur (beam interference), gain, additive noise
+    N(0, s_add) and a clamp to [0, 1].
+    Output: polar image (beams, bins), bearing left to right (port to starboard), range near to
+    far. Independent of optical turbidity.
+    """
+
+    def __init__(self, model: mujoco.MjModel, config: SensorConfig, reflectivity: np.ndarray,
+                 vehicle_body: int, mount: tuple[float, float, float]) -> None:
+        self.config = config
+        self.model = model
+        self.vehicle_body = vehicle_body
+        self.mount = np.asarray(mount, dtype=float)
+        self.reflectivity = reflectivity  # (ngeom,)
+        nb, ne = config.sonar_beams, config.sonar_elevation_rays
+        bearing = np.radians(np.linspace(config.sonar_horizontal_fov / 2, -config.sonar_horizontal_fov / 2, nb))
+        half_v = config.sonar_vertical_fov / 2
+        elevation = np.radians(-config.sonar_tilt + np.linspace(-half_v, half_v, ne))
+        b, e = np.meshgrid(bearing, elevation, indexing="ij")  # (nb, ne)
+        self._dirs_body = np.stack([np.cos(e) * np.cos(b), np.cos(e) * np.sin(b), np.sin(e)], -1).reshape(-1, 3)
+        u = np.abs(np.linspace(-1, 1, ne))
+        taper = np.clip((1 - u) / 0.4, 0, 1)  # fades the outer 20 % on each side
+        taper = np.where(taper > 0, taper, 0.05)
+        self._taper = np.tile(taper / taper.sum(), nb)  # weights per ray, sum 1 per beam
+        self._beam_of_ray = np.repeat(np.arange(nb), ne)
+        self._nray = nb * ne
+        self._dist = np.zeros(self._nray)
+        self._geom = np.zeros(self._nray, dtype=np.int32)
+        self._normal = np.zeros(self._nray * 3)
+        # Stonefish blurs 5x5 (sigma 1) at 512 x 500; at our ~4x coarser grid that is 3x3, sigma 0.6.
+        self._kernel = gaussian_kernel(3, 0.6)
+        self.bin_width = (config.sonar_max_range - config.sonar_min_range) / config.sonar_bins
+
+    def cast(self, data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Ray fan from the sonar: distances (nray,), geom ids, world normals (nray, 3), world dirs."""
+        rot = data.xmat[self.vehicle_body].reshape(3, 3)
+        origin = data.xpos[self.vehicle_body] + rot @ self.mount
+        dirs = self._dirs_body @ rot.T
+        mujoco.mj_multiRay(self.model, data, origin, dirs.reshape(-1), None, 1, self.vehicle_body,
+                           self._geom, self._dist, self._normal, self._nray, self.config.sonar_max_range)
+        return self._dist, self._geom, self._normal.reshape(-1, 3), dirs
+
+    def observe(self, data: mujoco.MjData, rng: np.random.Generator) -> np.ndarray:
+        """Polar intensity image float32 (beams, bins) in [0, 1]."""
+        cfg = self.config
+        dist, geom, normal, dirs = self.cast(data)
+        hit = (dist >= cfg.sonar_min_range) & (dist < cfg.sonar_max_range) & (geom >= 0)
+        lambert = np.clip(-(normal * dirs).sum(axis=1), 0.0, 1.0)
+        intensity = lambert * self.reflectivity[np.where(geom >= 0, geom, 0)] * self._taper
+        bins = ((dist - cfg.sonar_min_range) / self.bin_width).astype(np.int64)
+        flat = self._beam_of_ray[hit] * cfg.sonar_bins + bins[hit]
+        size = cfg.sonar_beams * cfg.sonar_bins
+        weight = np.bincount(flat, weights=self._taper[hit], minlength=size)
+        image = np.bincount(flat, weights=intensity[hit], minlength=size) / np.maximum(weight, 1e-12)
+        image = image.reshape(cfg.sonar_beams, cfg.sonar_bins).astype(np.float32)
+        image *= rng.normal(1.0, cfg.sonar_noise_multiplicative, size=(cfg.sonar_beams, 1))
+        # Rayleigh speckle with mean 1: sqrt(2/pi) * sqrt(-2 ln U) ~ Rayleigh(sqrt(2/pi)).
+        speckle = np.sqrt((-4 / math.pi) * np.log1p(-rng.random(size=image.shape, dtype=np.float32)))
+        image *= (1 - cfg.sonar_speckle) + cfg.sonar_speckle * speckle
+        image = blur2d(image, self._kernel) * cfg.sonar_gain
+        image += (cfg.sonar_gain * cfg.sonar_noise_additive) * rng.standard_normal(size=image.shape, dtype=np.float32)
+        return np.clip(image, 0.0, 1.0).astype(np.float32)
+
+    def bin_of_range(self, r: float) -> int:
+        """Index of the range bin that holds range ``r`` m."""
+        return int((r - self.config.sonar_min_range) / self.bin_width)
+
+
+class Dvl:
+    """Doppler velocity log: four beams at azimuth 45 + k 90 degrees, tilted from vertical.
+
+    Velocity over ground in the body frame at the DVL mount, noise std = fraction |v| + floor;
+    altitude = shortest beam range x cos(beam angle). Lock is lost (velocity and altitude
+    reported as 0, valid = False) when a beam finds no bottom within range or during a
+    scheduled loss window.
+    """
+
+    def __init__(self, model: mujoco.MjModel, config: SensorConfig, vehicle_body: int,
+                 mount: tuple[float, float, float]) -> None:
+        self.model, self.config, self.vehicle_body = model, config, vehicle_body
+        self.mount = np.asarray(mount, dtype=float)
+        tilt = math.radians(config.dvl_beam_angle)
+        az = np.radians([45.0, 135.0, 225.0, 315.0])
+        self._dirs_body = np.stack([np.sin(tilt) * np.cos(az), np.sin(tilt) * np.sin(az),
+                                    -np.cos(tilt) * np.ones(4)], -1)
+        self._cos_tilt = math.cos(tilt)
+        self._dist = np.zeros(4)
+        self._geom = np.zeros(4, dtype=np.int32)
+
+    def measure(self, data: mujoco.MjData, velocity_world: np.ndarray, angular_body: np.ndarray,
+                scheduled_loss: bool, rng: np.random.Generator) -> tuple[np.ndarray, float, bool]:
+        """(velocity (3,) body m/s, altitude m, valid)."""
+        noise = rng.normal(0.0, 1.0, size=4)
+        rot = data.xmat[self.vehicle_body].reshape(3, 3)
+        origin = data.xpos[self.vehicle_body] + rot @ self.mount
+        mujoco.mj_multiRay(self.model, data, origin, (self._dirs_body @ rot.T).reshape(-1), None, 1,
+                           self.vehicle_body, self._geom, self._dist, None, 4, self.config.dvl_max_range)
+        locked = bool(np.all(self._dist > 0.05)) and not scheduled_loss
+        if not locked:
+            return np.zeros(3), 0.0, False
+        v_body = rot.T @ velocity_world + np.cross(angular_body, self.mount)
+        sigma = self.config.dvl_noise_fraction * np.linalg.norm(v_body) + self.config.dvl_noise_floor
+        altitude = float(self._dist.min() * self._cos_tilt)
+        return v_body + sigma * noise[:3], altitude + 0.01 * noise[3], True
+
+
+def imu_measure(rot: np.ndarray, quat_wxyz: np.ndarray, angular_body: np.ndarray,
+                accel_world: np.ndarray, config: SensorConfig, rng: np.random.Generator
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """IMU: gyro (3,) rad/s body, specific force (3,) m/s^2 body (includes gravity: +9.81 z at
+    rest), orientation quaternion (4,) wxyz with small-angle noise."""
+    noise = rng.normal(0.0, 1.0, size=9)
+    gyro = angular_body + config.gyro_noise * noise[:3]
+    specific_force = rot.T @ (accel_world - np.array([0.0, 0.0, -9.81])) + config.accel_noise * noise[3:6]
+    dq = np.empty(4)
+    mujoco.mju_axisAngle2Quat(dq, noise[6:9] / max(np.linalg.norm(noise[6:9]), 1e-12),
+                              config.orientation_noise * float(np.linalg.norm(noise[6:9])))
+    quat = np.empty(4)
+    mujoco.mju_mulQuat(quat, quat_wxyz, dq)
+    return gyro, specific_force, quat
+
+
+def pressure_measure(depth: float, density: float, config: SensorConfig, rng: np.random.Generator) -> float:
+    """Gauge pressure in Pa for ``depth`` m below the surface (0 above it)."""
+    return max(depth, 0.0) * density * 9.81 + config.pressure_noise * float(rng.normal())

@@ -1,0 +1,199 @@
+"""BlueROV2 Heavy: every vehicle parameter in one place, the thruster model and allocation.
+
+Frames: body FLU (x forward, y left, z up), world ENU (z up, surface at z = 0).
+
+Sources
+- Rigid body, added mass, damping, volume: von Benzon et al. 2022, "An Open-Source Benchmark
+  Simulator: Control of a BlueROV2 Underwater Robot", J. Mar. Sci. Eng. 10:1898, Table A1.
+- Thruster positions: same source (arm lengths); vectored horizontal thrusters at 45 degrees.
+- T200 thrust limits: Blue Robotics T200 data at 16 V (about 51.5 N forward, 40.2 N reverse).
+- Hull size: BlueROV2 Heavy 457 x 575 x 254 mm (Blue Robotics).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+G = 9.81  # m/s^2
+
+# Thruster order used everywhere (command index -> thruster).
+THRUSTER_NAMES: tuple[str, ...] = ("H-FR", "H-FL", "H-RR", "H-RL", "V-FR", "V-FL", "V-RR", "V-RL")
+HORIZONTAL = (0, 1, 2, 3)
+VERTICAL = (4, 5, 6, 7)
+
+
+@dataclass(frozen=True)
+class VehicleParams:
+    """Physical parameters of the vehicle (SI units, body frame FLU)."""
+
+    mass: float = 13.5  # kg
+    inertia: tuple[float, float, float] = (0.26, 0.23, 0.37)  # kg m^2 about x, y, z
+    displaced_volume: float = 0.0134  # m^3
+    water_density: float = 1025.0  # kg/m^3, sea water: buoyancy 134.7 N vs weight 132.4 N (+2.3 N)
+    center_of_buoyancy: tuple[float, float, float] = (0.0, 0.0, 0.01)  # m above the CoG
+    # Added mass (X_udot, Y_vdot, Z_wdot, K_pdot, M_qdot, N_rdot), kg and kg m^2.
+    added_mass: tuple[float, ...] = (6.36, 7.12, 18.68, 0.189, 0.135, 0.222)
+    # Linear damping (X_u, Y_v, Z_w, K_p, M_q, N_r), N s/m and N m s/rad.
+    linear_damping: tuple[float, ...] = (13.7, 0.0, 33.0, 0.0, 0.8, 0.0)
+    # Quadratic damping (X_u|u|, ...), N s^2/m^2 and N m s^2/rad^2.
+    quadratic_damping: tuple[float, ...] = (141.0, 217.0, 190.0, 1.19, 0.47, 1.50)
+    hull_half_size: tuple[float, float, float] = (0.2285, 0.2875, 0.127)  # m
+    max_forward_thrust: float = 51.5  # N per thruster at u = +1
+    max_reverse_thrust: float = 40.2  # N per thruster at u = -1
+    thrust_deadband: float = 0.02  # |u| below this gives no thrust (ESC deadband)
+    thrust_linear_fraction: float = 0.35  # T200-like curve: share of the linear term (rest quadratic)
+    # Published arms are (0.156, 0.111, 0.085) m. We mount the horizontal thrusters at the CoG
+    # height (z arm 0): with raw 8-thruster commands and no ArduSub attitude stabilizer in the
+    # loop, a 0.085 m arm gives ~12 N m of pitch moment at full surge against at most 1.35 N m of
+    # righting moment (0.01 m metacentric height), and the vehicle would flip.
+    horizontal_arm: tuple[float, float, float] = (0.156, 0.111, 0.0)  # m (x, y, z) magnitudes
+    vertical_arm: tuple[float, float, float] = (0.12, 0.218, 0.0)  # m
+    # Stonefish-like sensor mounts (body frame).
+    camera_position: tuple[float, float, float] = (0.21, 0.0, 0.02)
+    sonar_position: tuple[float, float, float] = (0.22, 0.0, -0.06)
+    dvl_position: tuple[float, float, float] = (-0.05, 0.0, -0.12)
+    extra: dict = field(default_factory=dict, compare=False, repr=False)
+
+    @property
+    def weight(self) -> float:
+        """Gravity force, N."""
+        return self.mass * G
+
+    @property
+    def buoyancy(self) -> float:
+        """Buoyancy force when fully submerged, N."""
+        return self.water_density * G * self.displaced_volume
+
+    @property
+    def simulated_added_mass(self) -> tuple[float, ...]:
+        """Added mass as MuJoCo armature: the free joint's translational dofs are world axes, so
+        surge and sway share their mean (6.74 kg, within 6 % of either); heave and the rotations
+        are exact (the vehicle stays near level)."""
+        xy = 0.5 * (self.added_mass[0] + self.added_mass[1])
+        return (xy, xy, *self.added_mass[2:])
+
+    @property
+    def effective_inertia(self) -> np.ndarray:
+        """(6,) rigid body plus simulated added mass per axis: kg for x, y, z; kg m^2 for roll, pitch, yaw."""
+        rigid = np.array([self.mass] * 3 + list(self.inertia))
+        return rigid + np.asarray(self.simulated_added_mass)
+
+
+BLUEROV2_HEAVY = VehicleParams()
+
+
+def thruster_geometry(params: VehicleParams = BLUEROV2_HEAVY) -> tuple[np.ndarray, np.ndarray]:
+    """Thruster positions (8, 3) m and unit thrust directions (8, 3), body frame.
+
+    Horizontal thrusters are vectored at 45 degrees so that surge, sway and yaw are all
+    reachable; vertical thrusters push along +z for a positive command.
+    """
+    hx, hy, hz = params.horizontal_arm
+    vx, vy, vz = params.vertical_arm
+    c = 1.0 / math.sqrt(2.0)
+    positions = np.array([
+        [hx, -hy, hz], [hx, hy, hz], [-hx, -hy, hz], [-hx, hy, hz],
+        [vx, -vy, vz], [vx, vy, vz], [-vx, -vy, vz], [-vx, vy, vz],
+    ])
+    directions = np.array([
+        [c, c, 0], [c, -c, 0], [c, -c, 0], [c, c, 0],
+        [0, 0, 1], [0, 0, 1], [0, 0, 1], [0, 0, 1],
+    ], dtype=float)
+    return positions, directions
+
+
+def allocation_matrix(params: VehicleParams = BLUEROV2_HEAVY) -> np.ndarray:
+    """(6, 8) body wrench (Fx, Fy, Fz, Mx, My, Mz) per newton of thrust of each thruster.
+
+    Rows follow the body axes surge, sway, heave, roll, pitch, yaw.
+    """
+    positions, directions = thruster_geometry(params)
+    moments = np.cross(positions, directions)
+    return np.concatenate([directions.T, moments.T], axis=0)
+
+
+def thrust_curve(command: np.ndarray, params: VehicleParams = BLUEROV2_HEAVY) -> np.ndarray:
+    """Thrust in N for normalized commands in [-1, 1] (any shape): asymmetric T200-like curve.
+
+    ``T(u) = T_max,sign * (a s + (1 - a) s^2)`` with ``s = (|u| - deadband) / (1 - deadband)``,
+    ``T_max,+ = 51.5 N``, ``T_max,- = 40.2 N``; monotonic and continuous, zero inside the deadband.
+    """
+    u = np.asarray(command, dtype=float)
+    s = np.clip((np.abs(u) - params.thrust_deadband) / (1.0 - params.thrust_deadband), 0.0, 1.0)
+    a = params.thrust_linear_fraction
+    shape = a * s + (1.0 - a) * s * s
+    return np.where(u >= 0.0, params.max_forward_thrust, -params.max_reverse_thrust) * shape
+
+
+def wrench_to_command(wrench: np.ndarray, params: VehicleParams = BLUEROV2_HEAVY) -> np.ndarray:
+    """Map unit body wrenches to thruster commands through the allocation pseudo-inverse.
+
+    ``wrench`` (..., 6) in [-1, 1] per axis (surge, sway, heave, roll, pitch, yaw), where 1 means
+    the largest value of that axis reachable with every command in [-1, 1]. Returns (..., 8)
+    commands in [-1, 1]; a single axis at 1 gives a command vector whose largest entry is 1.
+    Linear in the wrench (the curve's nonlinearity is left to the learned models), so mixtures
+    are sums of their axes, rescaled only if a command would leave [-1, 1].
+    """
+    w = np.asarray(wrench, dtype=float)
+    pinv = np.linalg.pinv(allocation_matrix(params))  # (8, 6)
+    # Scale each axis so that the unit axis command saturates exactly one thruster.
+    per_axis = np.abs(pinv).max(axis=0)  # (6,)
+    per_axis[per_axis < 1e-12] = 1.0
+    u = (w / per_axis) @ pinv.T
+    peak = np.max(np.abs(u), axis=-1, keepdims=True)
+    return u / np.maximum(peak, 1.0)
+
+
+def thrust_wrench(command: np.ndarray, efficiency: np.ndarray, params: VehicleParams = BLUEROV2_HEAVY) -> np.ndarray:
+    """Body wrench (6,) N and N m produced by commands (8,) with per-thruster efficiency (8,)."""
+    return allocation_matrix(params) @ (thrust_curve(command, params) * np.asarray(efficiency))
+
+
+class Hydrodynamics:
+    """Fossen's 6-DOF marine forces applied to a MuJoCo free body every physics step.
+
+    Damping acts on the velocity relative to the water, in the body frame, per axis:
+    ``D(nu) nu = (D_lin + D_quad |nu|) nu``. It is integrated exactly over the step for a
+    frozen coefficient (the force that makes ``nu`` decay by ``exp(-c dt / m)``) because the
+    explicit force would misstate the ~0.08 s surge time constant at 50 Hz. Buoyancy acts up at the
+    centre of buoyancy, which gives the righting moment. Added mass is the joint armature; its
+    Coriolis terms are neglected (small at <= 1 m/s). Pure Python floats: this runs 5x per
+    10 Hz step for every vehicle and numpy's per-call cost would dominate.
+    """
+
+    def __init__(self, params: VehicleParams = BLUEROV2_HEAVY) -> None:
+        self.params = params
+        self.mass = [float(v) for v in params.effective_inertia]
+        self.lin = [float(v) for v in params.linear_damping]
+        self.quad = [float(v) for v in params.quadratic_damping]
+        self.buoyancy = params.buoyancy
+        self.cob = [float(v) for v in params.center_of_buoyancy]
+
+    def wrench(self, qvel, xmat, current, dt: float, thrust_body) -> tuple[list[float], list[float]]:
+        """World force and torque (each 3 floats) on the body at its CoM.
+
+        ``qvel`` free-joint velocity (world linear, body angular), ``xmat`` body rotation
+        (9, row-major, body to world), ``current`` world water velocity (3), ``thrust_body`` (6).
+        """
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = xmat
+        vx, vy, vz = qvel[0] - current[0], qvel[1] - current[1], qvel[2] - current[2]
+        nu = (r00 * vx + r10 * vy + r20 * vz, r01 * vx + r11 * vy + r21 * vz,
+              r02 * vx + r12 * vy + r22 * vz, qvel[3], qvel[4], qvel[5])
+        tau = [0.0] * 6
+        for i in range(6):
+            m, v = self.mass[i], nu[i]
+            c = self.lin[i] + self.quad[i] * abs(v)
+            tau[i] = m * v * (math.exp(-c * dt / m) - 1.0) / dt + thrust_body[i]
+        fx, fy, fz = (r00 * tau[0] + r01 * tau[1] + r02 * tau[2], r10 * tau[0] + r11 * tau[1] + r12 * tau[2],
+                      r20 * tau[0] + r21 * tau[1] + r22 * tau[2] + self.buoyancy)
+        # Body torque to world, plus buoyancy torque r_cb x (0, 0, B) with r_cb in world.
+        cx, cy, cz = self.cob
+        rbx, rby = r00 * cx + r01 * cy + r02 * cz, r10 * cx + r11 * cy + r12 * cz
+        b = self.buoyancy
+        mx = r00 * tau[3] + r01 * tau[4] + r02 * tau[5] + rby * b
+        my = r10 * tau[3] + r11 * tau[4] + r12 * tau[5] - rbx * b
+        mz = r20 * tau[3] + r21 * tau[4] + r22 * tau[5]
+        return [fx, fy, fz], [mx, my, mz]
