@@ -2,10 +2,24 @@
 IMU, DVL and pressure. Start with ``Scenario`` and ``UnderwaterEnv``; see docs/simulator.md."""
 
 from aquajepa.sim import gl  # noqa: F401  (selects the OpenGL backend before MuJoCo loads)
-from aquajepa.sim.env import (CONTROL_DT, PROPRIO_FIELDS, BatchedUnderwaterEnv, UnderwaterEnv, check_action,
-                              stack_dicts)
-from aquajepa.sim.scenarios import (DVL_LOSS_WINDOWS, JERLOV_LEVELS, REGIMES, Lighting, Scenario,
-                                    factorial_scenarios, sample_training_scenario, scenario_cell)
+from aquajepa.sim.env import (
+    CONTROL_DT,
+    PROPRIO_FIELDS,
+    BatchedUnderwaterEnv,
+    UnderwaterEnv,
+    check_action,
+    stack_dicts,
+)
+from aquajepa.sim.scenarios import (
+    DVL_LOSS_WINDOWS,
+    JERLOV_LEVELS,
+    REGIMES,
+    Lighting,
+    Scenario,
+    factorial_scenarios,
+    sample_training_scenario,
+    scenario_cell,
+)
 from aquajepa.sim.scene import EVALUATION_LAYOUTS, TRAINING_LAYOUTS, Layout, Obstacle, build_layout
 from aquajepa.sim.sensors import SensorConfig
 

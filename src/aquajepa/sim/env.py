@@ -12,8 +12,16 @@ from gymnasium import spaces
 
 from aquajepa.sim.scenarios import Scenario
 from aquajepa.sim.scene import Layout, build_layout, build_mjcf
-from aquajepa.sim.sensors import (SEABED_REFLECTIVITY, Camera, Dvl, SensorConfig, Sonar, imu_measure,
-                                  noise_rng, pressure_measure)
+from aquajepa.sim.sensors import (
+    SEABED_REFLECTIVITY,
+    Camera,
+    Dvl,
+    SensorConfig,
+    Sonar,
+    imu_measure,
+    noise_rng,
+    pressure_measure,
+)
 from aquajepa.sim.vehicle import BLUEROV2_HEAVY, Hydrodynamics, VehicleParams, thrust_wrench
 from aquajepa.sim.water import current_vector
 
@@ -54,12 +62,14 @@ class UnderwaterEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
     def __init__(self, scenario: Scenario, sensors: SensorConfig | None = None,
-                 params: VehicleParams = BLUEROV2_HEAVY, render_mode: str | None = None) -> None:
+                 params: VehicleParams = BLUEROV2_HEAVY, render_mode: str | None = None,
+                 layout: Layout | None = None) -> None:
+        """``layout`` replaces the scenario's named layout with a custom one (the name is kept for ids)."""
         if not isinstance(scenario, Scenario):
             raise ValueError(f"scenario: expected an aquajepa.sim.Scenario, got {type(scenario).__name__}")
         self.scenario, self.sensors, self.params = scenario, sensors or SensorConfig(), params
         self.render_mode = render_mode
-        layout = build_layout(scenario.layout, scenario.seed)
+        layout = layout or build_layout(scenario.layout, scenario.seed)
         if scenario.initial_pose is not None:
             layout = replace(layout, start=tuple(float(v) for v in scenario.initial_pose))
         self.layout: Layout = layout

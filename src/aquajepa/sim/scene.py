@@ -22,6 +22,8 @@ START_Z = -2.0  # m: 3 m altitude
 
 EVALUATION_LAYOUTS: tuple[str, ...] = ("open_arc", "east_corridor", "north_slalom")
 TRAINING_LAYOUTS: tuple[str, ...] = ("pillar_field", "wall_gap", "rock_garden", "channel")
+OTHER_LAYOUTS: tuple[str, ...] = ("open_water",)  # no obstacles: tests, tuning, demos
+ALL_LAYOUTS = EVALUATION_LAYOUTS + TRAINING_LAYOUTS + OTHER_LAYOUTS
 
 
 @dataclass(frozen=True)
@@ -146,24 +148,30 @@ def _training_layout(family: str, rng: np.random.Generator) -> Layout:
                 off = side * width / 2
                 obstacles.append(_wall(rng, cx + off * math.cos(normal), cy + off * math.sin(normal), 2.5, heading))
     else:
-        raise ValueError(f"layout: unknown layout {family!r}; known: {EVALUATION_LAYOUTS + TRAINING_LAYOUTS}")
+        raise ValueError(f"layout: unknown layout {family!r}; known: {', '.join(ALL_LAYOUTS)}")
     return Layout(family, start, goal, tuple(obstacles))
 
 
-_EVALUATION_BUILDERS = {"open_arc": _open_arc, "east_corridor": _east_corridor, "north_slalom": _north_slalom}
+def _open_water(rng: np.random.Generator) -> Layout:
+    return Layout("open_water", (0.0, 0.0, START_Z, 0.0), (10.0, 0.0, START_Z), ())
+
+
+_FIXED_BUILDERS = {"open_arc": _open_arc, "east_corridor": _east_corridor, "north_slalom": _north_slalom,
+                   "open_water": _open_water}
 
 
 def build_layout(name: str, seed: int) -> Layout:
     """The layout ``name`` with its seed-dependent jitter (evaluation) or randomization (training)."""
     rng = np.random.default_rng([int(seed), 7])
-    if name in _EVALUATION_BUILDERS:
-        return _EVALUATION_BUILDERS[name](rng)
+    check_layout_name(name)
+    if name in _FIXED_BUILDERS:
+        return _FIXED_BUILDERS[name](rng)
     return _training_layout(name, rng)
 
 
 def check_layout_name(name: str) -> str:
-    if name not in EVALUATION_LAYOUTS + TRAINING_LAYOUTS:
-        raise ValueError(f"layout: unknown layout {name!r}; known: {', '.join(EVALUATION_LAYOUTS + TRAINING_LAYOUTS)}")
+    if name not in ALL_LAYOUTS:
+        raise ValueError(f"layout: unknown layout {name!r}; known: {', '.join(ALL_LAYOUTS)}")
     return name
 
 

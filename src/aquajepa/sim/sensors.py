@@ -28,6 +28,7 @@ class SensorConfig:
     image_width: int = 128
     camera_fovy: float = 60.0
     camera_noise: float = 0.01  # per-pixel Gaussian, fraction of full scale
+    camera_exposure: float = 1.3  # fixed exposure gain on the formed image
     light_falloff_distance: float = 3.0  # m, lamp spreading (1 + (d / d0)^2)^-1
     backscatter_gain: float = 1.0
     sonar_beams: int = 96
@@ -42,6 +43,7 @@ class SensorConfig:
     sonar_noise_multiplicative: float = 0.01
     sonar_noise_additive: float = 0.02
     sonar_speckle: float = 0.3  # share of Rayleigh speckle on returns
+    sonar_full_bin_rays: float = 4.0  # taper-weighted rays of full echo that fill one bin to 1
     gyro_noise: float = 0.002  # rad/s
     accel_noise: float = 0.02  # m/s^2
     orientation_noise: float = 0.001  # rad, small-angle
@@ -87,7 +89,8 @@ class Camera:
     with c = a + b from the Jerlov coefficient (direct attenuation), s the ambient share of the
     illumination (the lamp share travels d twice and spreads: artificial-light falloff),
     B_c = (b_c / c_c) E the veiling light (backscatter; albedo b/c times the scene illumination E),
-    and Gaussian sensor noise n. Range d comes from the same render's depth buffer.
+    and Gaussian sensor noise n, all times a fixed exposure gain. Range d comes from the same
+    render's depth buffer.
     """
 
     def __init__(self, model: mujoco.MjModel, config: SensorConfig, jerlov: float, lighting) -> None:
@@ -126,6 +129,7 @@ class Camera:
         lamp = (1 - self.ambient_share) / (1 + (d * (1 / self.config.light_falloff_distance)) ** 2)
         image = rgb * ((1 / 255) * transmission * (self.ambient_share + lamp * transmission))
         image += self.veiling * (1 - transmission)
+        image *= self.config.camera_exposure
         image += rng.standard_normal(size=image.shape, dtype=np.float32) * self.config.camera_noise
         return (np.clip(image, 0.0, 1.0) * 255 + 0.5).astype(np.uint8)
 
@@ -137,8 +141,9 @@ class Sonar:
     """Forward-looking imaging sonar from a ray fan (bearing x elevation), Stonefish-style.
 
     Per ray: intensity = clamp(n . (-ray), 0, 1) x reflectivity. Per beam, returns are binned by
-    range; a bin holds the taper-weighted mean of the rays that land in it (the taper fades the
-    top and bottom 20 % of the vertical fan); then per-beam multiplicative noise N(1, s_mul),
+    range: a bin sums the echoes of the rays that land in it weighted by the vertical beam
+    pattern (a taper fading the top and bottom 20 % of the fan), over ``sonar_full_bin_rays``;
+    then per-beam multiplicative noise N(1, s_mul),
     Rayleigh speckle on the returns, a Gaussian blur (beam interference), gain, additive noise
     N(0, s_add) and a clamp to [0, 1].
     Output: polar image (beams, bins), bearing left to right (port to starboard), range near to
@@ -161,7 +166,7 @@ class Sonar:
         u = np.abs(np.linspace(-1, 1, ne))
         taper = np.clip((1 - u) / 0.4, 0, 1)  # fades the outer 20 % on each side
         taper = np.where(taper > 0, taper, 0.05)
-        self._taper = np.tile(taper / taper.sum(), nb)  # weights per ray, sum 1 per beam
+        self._taper = np.tile(taper, nb)  # vertical beam pattern per ray, 1 at the centre
         self._beam_of_ray = np.repeat(np.arange(nb), ne)
         self._nray = nb * ne
         self._dist = np.zeros(self._nray)
@@ -189,10 +194,8 @@ class Sonar:
         intensity = lambert * self.reflectivity[np.where(geom >= 0, geom, 0)] * self._taper
         bins = ((dist - cfg.sonar_min_range) / self.bin_width).astype(np.int64)
         flat = self._beam_of_ray[hit] * cfg.sonar_bins + bins[hit]
-        size = cfg.sonar_beams * cfg.sonar_bins
-        weight = np.bincount(flat, weights=self._taper[hit], minlength=size)
-        image = np.bincount(flat, weights=intensity[hit], minlength=size) / np.maximum(weight, 1e-12)
-        image = image.reshape(cfg.sonar_beams, cfg.sonar_bins).astype(np.float32)
+        image = np.bincount(flat, weights=intensity[hit], minlength=cfg.sonar_beams * cfg.sonar_bins)
+        image = image.reshape(cfg.sonar_beams, cfg.sonar_bins).astype(np.float32) * (1 / cfg.sonar_full_bin_rays)
         image *= rng.normal(1.0, cfg.sonar_noise_multiplicative, size=(cfg.sonar_beams, 1))
         # Rayleigh speckle with mean 1: sqrt(2/pi) * sqrt(-2 ln U) ~ Rayleigh(sqrt(2/pi)).
         speckle = np.sqrt((-4 / math.pi) * np.log1p(-rng.random(size=image.shape, dtype=np.float32)))

@@ -1,0 +1,107 @@
+"""Vehicle dynamics against an independent integration of the same Fossen equations."""
+
+import math
+
+import numpy as np
+import pytest
+
+from aquajepa.sim import Scenario, UnderwaterEnv
+from aquajepa.sim.vehicle import BLUEROV2_HEAVY, thrust_wrench, wrench_to_command
+
+P = BLUEROV2_HEAVY
+
+
+def _surge_reference(thrust: float, t_end: float, dt: float = 1e-4) -> tuple[np.ndarray, np.ndarray]:
+    """RK4 of (m + X_udot) du/dt = T - X_u u - X_u|u| |u| u with the published coefficients."""
+    m = P.mass + P.added_mass[0]
+    xu, xuu = P.linear_damping[0], P.quadratic_damping[0]
+
+    def f(u: float) -> float:
+        return (thrust - xu * u - xuu * abs(u) * u) / m
+
+    n = int(round(t_end / dt))
+    ts, us = np.zeros(n + 1), np.zeros(n + 1)
+    u = 0.0
+    for i in range(n):
+        k1 = f(u)
+        k2 = f(u + 0.5 * dt * k1)
+        k3 = f(u + 0.5 * dt * k2)
+        k4 = f(u + dt * k3)
+        u += dt * (k1 + 2 * k2 + 2 * k3 + k4) / 6
+        ts[i + 1], us[i + 1] = (i + 1) * dt, u
+    return ts, us
+
+
+def _time_to_fraction(ts: np.ndarray, us: np.ndarray, fraction: float) -> float:
+    target = fraction * us[-1]
+    i = int(np.argmax(us >= target))
+    return float(np.interp(target, us[i - 1:i + 1], ts[i - 1:i + 1]))
+
+
+def _fine_env(scenario: Scenario) -> UnderwaterEnv:
+    env = UnderwaterEnv(scenario)
+    env.reset(observe=False)
+    env.substeps = 1  # integrate one 0.02 s physics step at a time to resolve the time constant
+    return env
+
+
+def test_full_forward_terminal_speed_and_time_constant_match_fossen():
+    command = wrench_to_command(np.array([1.0, 0, 0, 0, 0, 0]))
+    thrust = thrust_wrench(command, np.ones(8))
+    assert thrust[0] == pytest.approx(4 * 51.5 / math.sqrt(2), rel=1e-6)
+    assert np.allclose(thrust[1:], 0.0, atol=1e-9)  # pure surge: no sway, heave or moments
+
+    env = _fine_env(Scenario(layout="open_water"))
+    dt = env.model.opt.timestep
+    times, surge = [0.0], [0.0]
+    for k in range(150):  # 3 s
+        env._integrate(thrust.tolist())
+        rot = env.data.xmat[env.body].reshape(3, 3)
+        times.append((k + 1) * dt)
+        surge.append(float((rot.T @ env.data.qvel[:3])[0]))
+    ts, us = _surge_reference(thrust[0], 3.0)
+    assert surge[-1] == pytest.approx(us[-1], rel=0.05)
+    assert us[-1] == pytest.approx(0.969, abs=0.01)
+    tau_sim = _time_to_fraction(np.array(times), np.array(surge), 1 - math.exp(-1))
+    tau_ref = _time_to_fraction(ts, us, 1 - math.exp(-1))
+    assert tau_sim == pytest.approx(tau_ref, rel=0.05)
+
+
+def test_zero_command_drifts_with_current():
+    env = UnderwaterEnv(Scenario(layout="open_water", current_speed=0.1, current_heading=math.pi / 2))
+    env.reset(observe=False)
+    for _ in range(300):
+        _, _, _, _, info = env.step(np.zeros(8), observe=False)
+    vx, vy = info["velocity"][:2]
+    assert vy == pytest.approx(0.1, abs=0.005)
+    assert abs(vx) < 0.005
+
+
+def _roll(quat) -> float:
+    w, x, y, z = quat
+    return math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+
+
+def test_roll_disturbance_decays():
+    env = UnderwaterEnv(Scenario(layout="open_water"))
+    env.reset(observe=False)
+    env.data.qvel[3] = 0.6  # rad/s roll kick
+    rolls = []
+    for _ in range(300):
+        _, _, _, _, info = env.step(np.zeros(8), observe=False)
+        rolls.append(_roll(info["quaternion"]))
+    rolls = np.abs(rolls)
+    assert rolls[:50].max() > 0.1
+    assert rolls[250:].max() < 0.5 * rolls[:50].max()
+
+
+def test_at_rest_moves_no_more_than_documented():
+    # Documented in docs/simulator.md: +2.3 N net buoyancy -> rises at <= 0.06 m/s, no horizontal drift.
+    env = UnderwaterEnv(Scenario(layout="open_water"))
+    _, info0 = env.reset(observe=False)
+    for _ in range(100):
+        _, _, _, _, info = env.step(np.zeros(8), observe=False)
+    moved = info["position"] - info0["position"]
+    assert np.linalg.norm(moved[:2]) < 1e-3
+    assert 0.0 < info["velocity"][2] <= 0.06
+    assert abs(_roll(info["quaternion"])) < 1e-3

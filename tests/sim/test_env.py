@@ -1,0 +1,132 @@
+"""Environment API: validation, determinism, batching, factorial design, registration."""
+
+import math
+
+import gymnasium
+import numpy as np
+import pytest
+
+import aquajepa.sim as sim
+from aquajepa.sim import BatchedUnderwaterEnv, Scenario, SensorConfig, UnderwaterEnv, factorial_scenarios
+
+SMALL = SensorConfig(image_height=24, image_width=32, sonar_beams=24, sonar_bins=32)
+
+
+@pytest.mark.parametrize(("kwargs", "field"), [
+    ({"layout": "atlantis"}, "layout"),
+    ({"layout": "open_arc", "jerlov": 1.5}, "jerlov"),
+    ({"layout": "open_arc", "jerlov": -0.1}, "jerlov"),
+    ({"layout": "open_arc", "duration": -1.0}, "duration"),
+    ({"layout": "open_arc", "thruster_efficiency": (1.0,) * 7}, "thruster_efficiency"),
+    ({"layout": "open_arc", "dvl_loss_windows": ((5.0, 2.0),)}, "dvl_loss_windows"),
+])
+def test_bad_scenario_names_the_field(kwargs, field):
+    with pytest.raises(ValueError, match=field):
+        Scenario(**kwargs)
+
+
+@pytest.mark.parametrize("action", [np.full(8, 1.2), np.array([np.nan] + [0.0] * 7), np.zeros(7)])
+def test_bad_action_names_the_field(action):
+    env = UnderwaterEnv(Scenario(layout="open_water"), SMALL)
+    env.reset(observe=False)
+    with pytest.raises(ValueError, match="action"):
+        env.step(action)
+
+
+def _rollout(scenario, actions, observe_every=1):
+    env = UnderwaterEnv(scenario, SMALL)
+    obs, _ = env.reset()
+    frames = [obs]
+    for k, a in enumerate(actions):
+        obs, *_ = env.step(a, observe=(k + 1) % observe_every == 0)
+        frames.append(obs)
+    env.close()
+    return frames
+
+
+def test_same_scenario_and_actions_are_bit_identical_and_render_schedule_free():
+    scenario = factorial_scenarios(1)[5]
+    actions = np.random.default_rng(0).uniform(-0.5, 0.5, size=(6, 8))
+    a, b = _rollout(scenario, actions), _rollout(scenario, actions)
+    for fa, fb in zip(a, b, strict=True):
+        for key in fa:
+            assert np.array_equal(fa[key], fb[key]), key
+    sparse = _rollout(scenario, actions, observe_every=3)
+    for key in ("camera", "sonar", "proprio"):
+        assert np.array_equal(sparse[6][key], a[6][key]), key
+    assert "camera" not in sparse[1]
+
+
+def test_batched_env_matches_single_envs():
+    scenarios = factorial_scenarios(1)[:3]
+    actions = np.random.default_rng(1).uniform(-0.4, 0.4, size=(4, 3, 8))
+    batch = BatchedUnderwaterEnv(scenarios, SMALL)
+    obs, info = batch.reset()
+    assert obs["camera"].shape == (3, 24, 32, 3) and info["goal"].shape == (3, 3)
+    for a in actions:
+        obs, reward, term, trunc, info = batch.step(a)
+    batch.close()
+    for i, scenario in enumerate(scenarios):
+        single = _rollout(scenario, actions[:, i])
+        assert np.array_equal(single[-1]["sonar"], obs["sonar"][i])
+        assert np.array_equal(single[-1]["proprio"], obs["proprio"][i])
+    with pytest.raises(ValueError, match="action"):
+        BatchedUnderwaterEnv(scenarios, SMALL).step(np.zeros((2, 8)))
+
+
+def test_factorial_design_has_120_stable_paired_scenarios():
+    scenarios = factorial_scenarios(5)
+    ids = [s.scenario_id for s in scenarios]
+    assert len(scenarios) == 120 and len(set(ids)) == 120
+    assert ids == [s.scenario_id for s in factorial_scenarios(5)]
+    cells = {sim.scenario_cell(s) for s in scenarios}
+    assert len(cells) == 24
+    shifted = [s for s in scenarios if "/shifted/" in s.scenario_id]
+    nominal = [s for s in scenarios if "/nominal/" in s.scenario_id]
+    assert all(s.current_speed == 0.18 and all(0.82 <= e <= 0.88 for e in s.thruster_efficiency[:4])
+               and s.thruster_efficiency[4:] == (1.0,) * 4 for s in shifted)
+    assert all(s.current_speed == 0.08 and s.thruster_efficiency == (1.0,) * 8 for s in nominal)
+    assert all(s.duration == 55.0 and s.dvl_loss_windows == ((10.0, 15.0), (25.0, 30.0), (40.0, 45.0))
+               for s in scenarios)
+    # A replicate shares its world (jitter, heading, lighting) across Jerlov levels and regimes.
+    rep0 = [s for s in scenarios if s.layout == "open_arc" and s.scenario_id.endswith("/r0")]
+    assert len({(s.seed, s.current_heading) for s in rep0}) == 1
+
+
+def test_goals_reachable_and_obstacles_near_the_path():
+    for scenario in factorial_scenarios(2):
+        env = UnderwaterEnv(scenario, SMALL)
+        start = np.array(env.layout.start[:3])
+        goal = env.goal
+        assert np.linalg.norm(goal - start) <= 0.4 * 55 * 0.6
+        # Some obstacle lies within 2 m of the straight start-goal segment.
+        d = goal[:2] - start[:2]
+        near = []
+        for ob in env.layout.obstacles:
+            p = np.array([ob.x, ob.y]) - start[:2]
+            s = np.clip(p @ d / (d @ d), 0, 1)
+            near.append(np.linalg.norm(p - s * d))
+        assert min(near) < 2.0, scenario.scenario_id
+
+
+def test_gymnasium_make_and_scenario_round_trip():
+    scenario = factorial_scenarios(1)[0]
+    assert Scenario.from_dict(scenario.to_dict()) == scenario
+    env = gymnasium.make("AquaJEPA/BlueROV2-v0", scenario=scenario, sensors=SMALL)
+    obs, info = env.reset()
+    assert set(obs) == {"camera", "sonar", "proprio", "mask"}
+    assert obs["camera"].dtype == np.uint8 and obs["sonar"].shape == (24, 32)
+    obs, reward, terminated, truncated, info = env.step(np.zeros(8, dtype=np.float32))
+    assert reward == pytest.approx(-info["distance_to_goal"])
+    assert math.isclose(info["time"], 0.1)
+    env.close()
+
+
+def test_missing_gl_backend_names_the_package(monkeypatch):
+    from aquajepa.sim import gl
+
+    monkeypatch.setattr(gl, "BACKEND", None)
+    monkeypatch.setattr(gl, "_contexts", {})
+    env = UnderwaterEnv(Scenario(layout="open_water"), SensorConfig(image_height=20, image_width=28))
+    with pytest.raises(RuntimeError, match="libosmesa6"):
+        env.reset()
