@@ -68,9 +68,10 @@ class Scenario:
 
     def __post_init__(self) -> None:
         check_layout_name(self.layout)
-        check_jerlov(self.jerlov)
-        _check_finite_range("current_speed", self.current_speed, 0.0, 2.0)
-        _check_finite_range("current_heading", self.current_heading, -1e3, 1e3)
+        object.__setattr__(self, "jerlov", check_jerlov(self.jerlov))
+        object.__setattr__(self, "current_speed", _check_finite_range("current_speed", self.current_speed, 0.0, 2.0))
+        object.__setattr__(self, "current_heading",
+                           _check_finite_range("current_heading", self.current_heading, -1e3, 1e3))
         if len(self.thruster_efficiency) != 8:
             raise ValueError(f"thruster_efficiency: needs 8 values, got {len(self.thruster_efficiency)}")
         for i, e in enumerate(self.thruster_efficiency):
@@ -80,8 +81,11 @@ class Scenario:
                 raise ValueError(f"initial_pose: needs 4 finite values (x, y, z, yaw), got {self.initial_pose!r}")
             if self.initial_pose[2] >= 0.0:
                 raise ValueError(f"initial_pose: z must be below the surface (< 0), got {self.initial_pose[2]}")
-        if not isinstance(self.duration, int | float) or not math.isfinite(self.duration) or self.duration <= 0:
+        duration = _check_finite_range("duration", self.duration, -math.inf, math.inf)
+        if duration <= 0:
             raise ValueError(f"duration: must be a positive number of seconds, got {self.duration!r}")
+        object.__setattr__(self, "duration", duration)
+        object.__setattr__(self, "seed", int(self.seed))
         for i, window in enumerate(self.dvl_loss_windows):
             if len(window) != 2 or not (0.0 <= window[0] < window[1]):
                 raise ValueError(f"dvl_loss_windows[{i}]: needs (start, end) with 0 <= start < end, got {window!r}")
@@ -121,9 +125,14 @@ class Scenario:
         return replace(self, **changes)
 
 
-def _check_finite_range(name: str, value, low: float, high: float) -> None:
-    if not isinstance(value, int | float) or not math.isfinite(value) or not low <= value <= high:
+def _check_finite_range(name: str, value, low: float, high: float) -> float:
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        number = math.nan
+    if not math.isfinite(number) or not low <= number <= high:
         raise ValueError(f"{name}: must be a finite number in [{low}, {high}], got {value!r}")
+    return number
 
 
 def scenario_cell(scenario: Scenario) -> str:

@@ -29,9 +29,13 @@ _LOG_B = np.log(np.array([row[2] for row in _JERLOV_ANCHORS]))
 
 def check_jerlov(t: float, field: str = "jerlov") -> float:
     """Validate a Jerlov coefficient; raises ValueError naming ``field`` if not in [0, 1]."""
-    if not isinstance(t, int | float) or not math.isfinite(t) or not 0.0 <= t <= 1.0:
+    try:
+        value = float(t)
+    except (TypeError, ValueError):
+        value = math.nan
+    if not math.isfinite(value) or not 0.0 <= value <= 1.0:
         raise ValueError(f"{field} must be a number in [0, 1] (0 = Jerlov I, 1 = Jerlov 9C), got {t!r}")
-    return float(t)
+    return value
 
 
 def jerlov_coefficients(t: float) -> tuple[np.ndarray, np.ndarray]:
