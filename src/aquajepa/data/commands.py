@@ -1,9 +1,129 @@
-"""Command-line entry points of this stage (registered on the top-level ``aquajepa`` app)."""
+"""Command-line entry points of this stage (registered on the top-level ``aquajepa`` app).
+
+``aquajepa collect``, ``aquajepa data info``, ``aquajepa data validate``, ``aquajepa data import-bag``.
+"""
 
 from __future__ import annotations
+
+import json
+from pathlib import Path
 
 import typer
 
 
+def _parse_size(text: str) -> tuple[int, int]:
+    try:
+        height, width = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise typer.BadParameter(f"expected HxW such as 96x128, got {text!r}") from None
+    return height, width
+
+
+def _fail(message: str, code: int = 1) -> None:
+    typer.secho(message, err=True, fg=typer.colors.RED)
+    raise typer.Exit(code)
+
+
 def register(app: typer.Typer) -> None:
     """Add this stage's sub-commands to ``app``."""
+    data_app = typer.Typer(no_args_is_help=True, help="Inspect, validate and import episode datasets.")
+    app.add_typer(data_app, name="data")
+
+    @app.command("collect")
+    def collect_command(
+        out: Path = typer.Option(..., "--out", help="Store directory (created, or resumed if same settings)."),
+        episodes: int = typer.Option(150, "--episodes", help="Episodes; split 80/10/10 by whole episode."),
+        workers: int = typer.Option(2, "--workers", help="Parallel simulator processes."),
+        image_size: str = typer.Option("96x128", "--image-size", help="Camera HxW in pixels."),
+        duration: float = typer.Option(30.0, "--duration", help="Seconds per episode (10 Hz ticks)."),
+        seed: int = typer.Option(0, "--seed", help="Base seed of scenarios, policy and splits."),
+        max_attempts: int = typer.Option(3, "--max-attempts", help="Tries per episode before it is failed."),
+        progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
+    ) -> None:
+        """Collect the training corpus: randomized scenarios, exploration policy, fail-closed checks."""
+        from aquajepa.data.collect import CollectConfig, collect
+        from aquajepa.data.store import StoreError
+
+        try:
+            config = CollectConfig(episodes=episodes, duration=duration, image_size=_parse_size(image_size),
+                                   seed=seed, max_attempts=max_attempts)
+            summary = collect(config, out, workers=workers, progress=progress)
+        except (StoreError, ValueError) as exc:
+            _fail(str(exc))
+        for rejection in summary["rejections"]:
+            typer.secho(f"rejected {rejection['episode_id']} attempt {rejection['attempt']}: {rejection['reason']}",
+                        err=True, fg=typer.colors.YELLOW)
+        typer.echo(f"{out}: {summary['written']} written, {summary['skipped']} already present, "
+                   f"{summary['failed']} failed, {len(summary['rejections'])} rejected attempts "
+                   f"in {summary['seconds']:.1f} s")
+        if summary["failed"]:
+            _fail(f"episodes failed every attempt: {summary['failed_ids']}", code=2)
+
+    @data_app.command("info")
+    def info_command(
+        path: Path = typer.Argument(..., help="Episode store directory."),
+        as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
+    ) -> None:
+        """Counts, durations and per-split statistics of a store."""
+        from rich.console import Console
+        from rich.table import Table
+
+        from aquajepa.data.store import EpisodeStore, StoreError
+
+        try:
+            summary = EpisodeStore.open(path).summary()
+        except StoreError as exc:
+            _fail(str(exc))
+        if as_json:
+            typer.echo(json.dumps(summary, indent=1))
+            return
+        table = Table(title=f"{path} (schema v{summary['schema_version']}, config {summary['config_hash']}, "
+                            f"aquajepa {summary['package_version']})")
+        for column in ("split", "episodes", "ticks", "minutes", "mean episode s", "DVL valid", "mean |v| m/s",
+                       "mean |u|"):
+            table.add_column(column)
+        for split, row in summary["splits"].items():
+            table.add_row(split, f"{row['episodes']}/{row['planned']}", str(row["ticks"]),
+                          f"{row['duration_s'] / 60:.1f}", f"{row['mean_episode_s']:.1f}",
+                          f"{row['dvl_valid_fraction']:.2f}", f"{row['mean_dvl_speed']:.3f}",
+                          f"{sum(row['mean_abs_command']) / max(1, len(row['mean_abs_command'])):.3f}")
+        console = Console()
+        console.print(table)
+        console.print(f"rejected attempts recorded: {summary['rejections']}")
+
+    @data_app.command("validate")
+    def validate_command(path: Path = typer.Argument(..., help="Episode store directory.")) -> None:
+        """Check every episode (schema, checksums) and the manifest; non-zero exit on any problem."""
+        from aquajepa.data.store import EpisodeStore, StoreError
+
+        try:
+            store = EpisodeStore.open(path)
+            problems = store.validate()
+        except StoreError as exc:
+            _fail(str(exc))
+        if problems:
+            for problem in problems:
+                typer.secho(problem, err=True, fg=typer.colors.RED)
+            _fail(f"{path}: {len(problems)} problem(s)")
+        typer.echo(f"{path}: {len(store.finished_ids())} episodes valid (schema v{store.manifest['schema_version']})")
+
+    @data_app.command("import-bag")
+    def import_bag_command(
+        bags: list[Path] = typer.Argument(..., help="ROS 1 .bag files or ROS 2 bag directories."),
+        out: Path = typer.Option(..., "--out", help="Store directory (created or extended)."),
+        topics: Path | None = typer.Option(None, "--topics", help="Topic map YAML (default: Stonefish BlueROV2)."),
+        tolerance: float | None = typer.Option(None, "--tolerance", help="Max sample age / gap in s (map default)."),
+        split: str | None = typer.Option(None, "--split", help="train/val/test for all bags (default 80/10/10)."),
+        episode_duration: float | None = typer.Option(None, "--episode-duration", help="Cut bags into episodes of s."),
+        seed: int = typer.Option(0, "--seed", help="Seed of the split assignment."),
+    ) -> None:
+        """Import bags into the episode schema, resampled to 10 Hz; fails closed naming topic and time."""
+        from aquajepa.data.rosbag import import_bags, load_topic_map
+        from aquajepa.data.store import StoreError
+
+        try:
+            topic_map = load_topic_map(topics, tolerance_s=tolerance)
+            written = import_bags(bags, out, topic_map, split=split, seed=seed, episode_duration=episode_duration)
+        except (StoreError, ValueError, OSError) as exc:
+            _fail(str(exc))
+        typer.echo(f"{out}: imported {len(written)} episode(s): {', '.join(written) or '-'}")
