@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from statistics import NormalDist
 
 import mujoco
 import numpy as np
@@ -65,6 +66,19 @@ class SensorConfig:
 def noise_rng(seed: int, step: int, sensor: str) -> np.random.Generator:
     """The generator for one sensor's noise at one step."""
     return np.random.Generator(np.random.PCG64([int(seed) & 0xFFFFFFFF, int(step), _STREAMS[sensor]]))
+
+
+# Per-pixel noise through 256-quantile tables: a uint8 draw and a gather cost ~10x less than
+# numpy's normal/Rayleigh samplers on a 96 x 128 x 3 frame, and 256 levels are far finer than the
+# noise (2.5 grey levels).
+_QUANTILES = (np.arange(256) + 0.5) / 256
+STANDARD_NORMAL_TABLE = np.array([NormalDist().inv_cdf(q) for q in _QUANTILES], dtype=np.float32)
+UNIT_MEAN_RAYLEIGH_TABLE = (math.sqrt(2 / math.pi) * np.sqrt(-2 * np.log1p(-_QUANTILES))).astype(np.float32)
+
+
+def table_noise(rng: np.random.Generator, table: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    """Samples (float32, ``shape``) from the distribution whose 256 quantiles are ``table``."""
+    return table[rng.integers(0, 256, size=shape, dtype=np.uint8)]
 
 
 def gaussian_kernel(size: int = 5, sigma: float = 1.0) -> np.ndarray:
@@ -130,7 +144,7 @@ class Camera:
         image = rgb * ((1 / 255) * transmission * (self.ambient_share + lamp * transmission))
         image += self.veiling * (1 - transmission)
         image *= self.config.camera_exposure
-        image += rng.standard_normal(size=image.shape, dtype=np.float32) * self.config.camera_noise
+        image += table_noise(rng, STANDARD_NORMAL_TABLE, image.shape) * self.config.camera_noise
         return (np.clip(image, 0.0, 1.0) * 255 + 0.5).astype(np.uint8)
 
     def close(self) -> None:
@@ -197,11 +211,10 @@ class Sonar:
         image = np.bincount(flat, weights=intensity[hit], minlength=cfg.sonar_beams * cfg.sonar_bins)
         image = image.reshape(cfg.sonar_beams, cfg.sonar_bins).astype(np.float32) * (1 / cfg.sonar_full_bin_rays)
         image *= rng.normal(1.0, cfg.sonar_noise_multiplicative, size=(cfg.sonar_beams, 1))
-        # Rayleigh speckle with mean 1: sqrt(2/pi) * sqrt(-2 ln U) ~ Rayleigh(sqrt(2/pi)).
-        speckle = np.sqrt((-4 / math.pi) * np.log1p(-rng.random(size=image.shape, dtype=np.float32)))
+        speckle = table_noise(rng, UNIT_MEAN_RAYLEIGH_TABLE, image.shape)
         image *= (1 - cfg.sonar_speckle) + cfg.sonar_speckle * speckle
         image = blur2d(image, self._kernel) * cfg.sonar_gain
-        image += (cfg.sonar_gain * cfg.sonar_noise_additive) * rng.standard_normal(size=image.shape, dtype=np.float32)
+        image += (cfg.sonar_gain * cfg.sonar_noise_additive) * table_noise(rng, STANDARD_NORMAL_TABLE, image.shape)
         return np.clip(image, 0.0, 1.0).astype(np.float32)
 
     def bin_of_range(self, r: float) -> int:
