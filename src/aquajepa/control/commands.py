@@ -2,8 +2,85 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+from typing import Annotated
+
 import typer
 
 
 def register(app: typer.Typer) -> None:
     """Add this stage's sub-commands to ``app``."""
+
+    @app.command("benchmark")
+    def benchmark(
+        models: Annotated[Path, typer.Option("--models", help="directory with <method>/seed<S>/ checkpoints")],
+        study: Annotated[str, typer.Option("--study", help="ensemble (720 runs) or seedwise (2,160 runs)")],
+        out: Annotated[Path, typer.Option("--out", help="results directory (resumable)")],
+        replicates: Annotated[int, typer.Option("--replicates", min=1, help="replicates of the 24 cells")] = 5,
+        image_size: Annotated[str | None, typer.Option(
+            "--image-size", help="HxW rendered by the simulator (default: the models' size)")] = None,
+        batch_size: Annotated[int | None, typer.Option(
+            "--batch-size", min=1, help="max environments per lockstep batch (default: all)")] = None,
+        threads: Annotated[int | None, typer.Option("--threads", min=1, help="torch threads")] = None,
+        seeds: Annotated[str, typer.Option("--seeds", help="training seeds, comma-separated")] = "11,22,33",
+        progress: Annotated[bool, typer.Option("--progress/--no-progress")] = True,
+    ) -> None:
+        """Run the paired closed-loop benchmark: every controller of a study on every scenario."""
+        from aquajepa.evaluation.closed_loop import parse_image_size, parse_seeds, run_study
+
+        try:
+            size = parse_image_size(image_size) if image_size else None
+            seed_list = parse_seeds(seeds)
+            table = run_study(models, study, out, replicates=replicates, image_size=size, seeds=seed_list,
+                              batch_size=batch_size, progress=progress, torch_threads=threads)
+        except ValueError as error:
+            typer.echo(f"error: {error}", err=True)
+            raise typer.Exit(2) from None
+        summary = table.groupby(["method", "seed"], sort=False).agg(
+            runs=("success", "size"), success=("success", "sum"), final_error=("final_error", "mean"),
+            clearance=("min_clearance", "mean"), collisions=("collision", "sum"))
+        typer.echo(summary.to_string(float_format=lambda v: f"{v:.3f}"))
+        typer.echo(f"{len(table)} episodes -> {out / 'episodes.parquet'}")
+
+    @app.command("benchmark-plot")
+    def benchmark_plot(
+        results: Annotated[Path, typer.Option("--results", help="a benchmark --out directory")],
+        scenario: Annotated[str, typer.Option("--scenario", help="scenario id, e.g. open_arc/j0.10/nominal/r0")],
+        out: Annotated[Path, typer.Option("--out", help="picture path (.png, .pdf or .svg)")],
+    ) -> None:
+        """Top-down plot of one scenario with every controller's path, obstacles, goal and radius."""
+        from aquajepa.evaluation.trajectory_plot import plot_scenario
+
+        try:
+            plot_scenario(results, scenario, out)
+        except ValueError as error:
+            typer.echo(f"error: {error}", err=True)
+            raise typer.Exit(2) from None
+        typer.echo(f"wrote {out}")
+
+    @app.command("benchmark-video")
+    def benchmark_video(
+        study: Annotated[str, typer.Option("--study", help="ensemble or seedwise")],
+        method: Annotated[str, typer.Option("--method", help="a controller of the study, e.g. aquajepa_base")],
+        scenario: Annotated[str, typer.Option("--scenario", help="scenario id, e.g. open_arc/j0.10/nominal/r0")],
+        out: Annotated[Path, typer.Option("--out", help="GIF path")],
+        models: Annotated[Path | None, typer.Option("--models", help="checkpoint directory (not for reactive)")] = None,
+        seed: Annotated[int, typer.Option("--seed", help="training seed; -1 = ensemble / reactive")] = -1,
+        replicates: Annotated[int, typer.Option("--replicates", min=1)] = 5,
+        image_size: Annotated[str | None, typer.Option("--image-size", help="HxW")] = None,
+    ) -> None:
+        """Episode video: camera, sonar and map side by side at every replan (animated GIF)."""
+        from aquajepa.evaluation.closed_loop import parse_image_size
+        from aquajepa.evaluation.trajectory_plot import record_episode_video
+        from aquajepa.sim import factorial_scenarios
+
+        try:
+            chosen = [s for s in factorial_scenarios(replicates) if s.scenario_id == scenario]
+            if not chosen:
+                raise ValueError(f"unknown scenario {scenario!r} (with {replicates} replicates)")
+            size = parse_image_size(image_size) if image_size else None
+            record_episode_video(models, study, method, chosen[0], out, seed=seed, image_size=size)
+        except ValueError as error:
+            typer.echo(f"error: {error}", err=True)
+            raise typer.Exit(2) from None
+        typer.echo(f"wrote {out}")

@@ -1,0 +1,240 @@
+"""The shared receding-horizon planner (SPEC section 6).
+
+The math is a set of pure batched functions (no environment, I/O or logging):
+:func:`desired_velocity`, :func:`predicted_final_velocity`, :func:`near_range_cost`,
+:func:`ensemble_std`, :func:`candidate_costs` and :func:`select_first_command`.
+:class:`RecedingHorizonPlanner` strings them together with the per-environment state that a
+2 Hz loop needs (previous command, residual, velocity estimate) around a :class:`Predictor`.
+
+Cost of candidate ``u`` (B envs x C candidates, averaged over M ensemble members)::
+
+    J(u) = 1.0 mean_m |v_m - v*|_1 + 0.05 mean_m C_near,m + 0.001 |u|_1 + 0.005 |u_0 - u_prev|_1
+           + 0.05 sum_axes Std_m[v_m]
+
+with ``v_m = v_base + dv_m + residual``; ``|u|_1`` over the whole K x 8 sequence.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+from typing import Protocol, runtime_checkable
+
+import torch
+
+from aquajepa.control.candidates import HORIZON, PrimitiveBasis, build_candidates
+from aquajepa.control.residual import RESIDUAL_ALPHA, RESIDUAL_CLIP, update_residual
+
+CONTROL_DT = 0.1  # s per command; mirrors aquajepa.sim.CONTROL_DT (10 Hz)
+REPLAN_EVERY = 5  # env steps between replans: 2 Hz
+VELOCITY_CAP = 0.40  # m/s, on the norm of v*
+PROFILE_BINS = 32
+NEAR_BINS = -(-PROFILE_BINS // 3)  # nearest third of 32 bins, rounded up: 11
+
+
+@dataclass(frozen=True)
+class CostWeights:
+    """Weights of the planner cost J (dimensionless multipliers of m/s, profile and command units)."""
+
+    velocity: float = 1.0
+    near: float = 0.05
+    effort: float = 0.001
+    smoothness: float = 0.005
+    uncertainty: float = 0.05
+
+
+@runtime_checkable
+class Predictor(Protocol):
+    """Anything that scores candidate sequences: one model, an ensemble or an oracle.
+
+    ``__call__(inputs, candidates (B, C, K, 8), dt (B, 1) s)`` returns ``{"dv": (M, B, C, 3),
+    "sonar_profile": (M, B, C, 32)}`` for M ensemble members (M = 1 for a single model).
+    ``image_size`` is the (H, W) its image inputs must have (None if it takes no images).
+    """
+
+    image_size: tuple[int, int] | None
+
+    def __call__(self, inputs: dict[str, torch.Tensor], candidates: torch.Tensor,
+                 dt: torch.Tensor) -> dict[str, torch.Tensor]: ...
+
+
+class EnsemblePredictor:
+    """Stack ``predict_candidates`` of one or more world models into the (M, ...) layout.
+
+    Members must share an image size (they are seeds of one method).
+    """
+
+    def __init__(self, models: Sequence) -> None:
+        if not models:
+            raise ValueError("an ensemble needs at least one model")
+        sizes = {tuple(m.image_size) for m in models}
+        if len(sizes) != 1:
+            raise ValueError(f"ensemble members have different image sizes: {sorted(sizes)}")
+        self.models = list(models)
+        self.image_size: tuple[int, int] | None = sizes.pop()
+
+    def __call__(self, inputs: dict[str, torch.Tensor], candidates: torch.Tensor,
+                 dt: torch.Tensor) -> dict[str, torch.Tensor]:
+        with torch.inference_mode():
+            outputs = [m.predict_candidates(inputs, candidates, dt) for m in self.models]
+        return {key: torch.stack([o[key].float() for o in outputs]) for key in ("dv", "sonar_profile")}
+
+
+def desired_velocity(goal_body: torch.Tensor, cap: float = VELOCITY_CAP) -> torch.Tensor:
+    """v*: the body-frame goal displacement (m, read as m/s with unit gain) with its norm capped.
+
+    (B, 3) -> (B, 3) m/s; ``|v*| = min(|d|, cap)``, direction unchanged.
+    """
+    norm = torch.linalg.vector_norm(goal_body, dim=-1, keepdim=True)
+    return goal_body * torch.clamp(cap / norm.clamp_min(1e-9), max=1.0)
+
+
+def predicted_final_velocity(base_velocity: torch.Tensor, dv: torch.Tensor,
+                             residual: torch.Tensor) -> torch.Tensor:
+    """v_hat_{t+K} = v_base + dv + residual: (B, 3), (M, B, C, 3), (B, 3) -> (M, B, C, 3) m/s."""
+    return dv + (base_velocity + residual)[None, :, None, :]
+
+
+def near_range_cost(profile: torch.Tensor, near_bins: int = NEAR_BINS) -> torch.Tensor:
+    """C_near: mean of the nearest ``near_bins`` range bins (bin 0 = nearest) of (..., P) -> (...)."""
+    return profile[..., :near_bins].mean(dim=-1)
+
+
+def ensemble_std(values: torch.Tensor) -> torch.Tensor:
+    """Population std over the leading member axis, summed over the last axis: (M, ..., D) -> (...).
+
+    Written out explicitly: ``torch.var`` over a tiny leading axis is ~100x slower on CPU.
+    M = 1 gives 0.
+    """
+    members = values.shape[0]
+    mean = values.sum(dim=0) / members
+    centered = values - mean
+    variance = (centered * centered).sum(dim=0) / members
+    return variance.sqrt().sum(dim=-1)
+
+
+def candidate_costs(final_velocity: torch.Tensor, sonar_profile: torch.Tensor, candidates: torch.Tensor,
+                    previous_command: torch.Tensor, target_velocity: torch.Tensor,
+                    weights: CostWeights = CostWeights()) -> torch.Tensor:
+    """Planner cost J for every candidate.
+
+    Args:
+        final_velocity: (M, B, C, 3) predicted body velocity at t+K (m/s) per member.
+        sonar_profile: (M, B, C, 32) predicted sonar range-intensity profile in [0, 1].
+        candidates: (B, C, K, 8) command sequences.
+        previous_command: (B, 8) last executed command.
+        target_velocity: (B, 3) v* (m/s).
+        weights: the cost weights.
+
+    Returns:
+        (B, C) costs; lower is better.
+    """
+    velocity_error = (final_velocity - target_velocity[None, :, None, :]).abs().sum(dim=-1)
+    member_cost = weights.velocity * velocity_error + weights.near * near_range_cost(sonar_profile)
+    cost = member_cost.mean(dim=0)
+    cost = cost + weights.effort * candidates.abs().sum(dim=(-2, -1))
+    cost = cost + weights.smoothness * (candidates[:, :, 0, :] - previous_command[:, None, :]).abs().sum(-1)
+    return cost + weights.uncertainty * ensemble_std(final_velocity)
+
+
+def select_first_command(costs: torch.Tensor, candidates: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Argmin per environment: (B, C) costs, (B, C, K, 8) -> best index (B,), first command (B, 8)."""
+    best = costs.argmin(dim=1)
+    rows = torch.arange(costs.shape[0])
+    return best, candidates[rows, best, 0, :]
+
+
+@dataclass
+class PlannerState:
+    """Per-environment memory between replans (all tensors with leading B).
+
+    ``velocity_estimate`` is the planner's prediction of the body velocity at the next replan
+    (the residual-corrected ensemble-mean v_hat of the executed candidate); it is the base
+    velocity when the DVL is invalid. ``pending_model_velocity`` is the same prediction without
+    the residual, compared with the next valid DVL reading by the residual update.
+    """
+
+    previous_command: torch.Tensor  # (B, 8)
+    residual: torch.Tensor  # (B, 3)
+    velocity_estimate: torch.Tensor  # (B, 3)
+    pending_model_velocity: torch.Tensor  # (B, 3)
+    pending_from_valid: torch.Tensor  # (B,) bool: that prediction started from a valid DVL reading
+
+    @classmethod
+    def initial(cls, batch: int) -> PlannerState:
+        """At rest with no residual and no pending prediction."""
+        zeros3 = torch.zeros(batch, 3)
+        return cls(torch.zeros(batch, 8), zeros3.clone(), zeros3.clone(), zeros3.clone(),
+                   torch.zeros(batch, dtype=torch.bool))
+
+
+@dataclass
+class PlanResult:
+    """What one replan decided: commands (B, 8), best index (B,), costs (B, C), base velocity (B, 3)."""
+
+    commands: torch.Tensor
+    best_index: torch.Tensor
+    costs: torch.Tensor
+    base_velocity: torch.Tensor
+    residual: torch.Tensor
+
+
+@dataclass
+class RecedingHorizonPlanner:
+    """The shared planner around a :class:`Predictor`, with its 2 Hz state for B environments.
+
+    ``use_residual=False`` disables the residual correction (e.g. for an oracle).
+    """
+
+    predictor: Predictor
+    basis: PrimitiveBasis
+    weights: CostWeights = field(default_factory=CostWeights)
+    horizon: int = HORIZON
+    dt: float = HORIZON * CONTROL_DT
+    use_residual: bool = True
+    alpha: float = RESIDUAL_ALPHA
+    residual_clip: float = RESIDUAL_CLIP
+    state: PlannerState | None = None
+
+    def reset(self, batch: int) -> None:
+        """Forget everything: B environments at rest."""
+        self.state = PlannerState.initial(batch)
+
+    def plan(self, inputs: dict[str, torch.Tensor], dvl_velocity: torch.Tensor, dvl_valid: torch.Tensor,
+             goal_body: torch.Tensor) -> PlanResult:
+        """One replan.
+
+        Args:
+            inputs: model inputs (from ``observation_to_tensors``) for the B environments; DVL
+                velocity and altitude must already be zeroed where the DVL is invalid.
+            dvl_velocity: (B, 3) DVL body velocity (m/s); ignored where invalid.
+            dvl_valid: (B,) bool DVL lock (the planner's velocity-valid flag).
+            goal_body: (B, 3) goal displacement in the DVL body frame (m).
+
+        Returns:
+            the :class:`PlanResult`; ``result.commands`` is to be held for ``REPLAN_EVERY`` steps.
+        """
+        if self.state is None:
+            self.reset(goal_body.shape[0])
+        state = self.state
+        valid = dvl_valid.to(torch.bool)
+        dvl_velocity = dvl_velocity.to(torch.float32)
+        residual = state.residual
+        if self.use_residual:
+            residual = update_residual(residual, dvl_velocity, state.pending_model_velocity,
+                                       valid & state.pending_from_valid, self.alpha, self.residual_clip)
+        base = torch.where(valid[:, None], dvl_velocity, state.velocity_estimate)
+        candidates = build_candidates(self.basis, goal_body, state.previous_command, base, self.horizon)
+        dt = torch.full((goal_body.shape[0], 1), self.dt)
+        prediction = self.predictor(inputs, candidates, dt)
+        dv, profile = prediction["dv"].float(), prediction["sonar_profile"].float()
+        final_velocity = predicted_final_velocity(base, dv, residual)
+        costs = candidate_costs(final_velocity, profile, candidates, state.previous_command,
+                                desired_velocity(goal_body), self.weights)
+        best, commands = select_first_command(costs, candidates)
+        rows = torch.arange(best.shape[0])
+        chosen_dv = dv[:, rows, best, :].mean(dim=0)
+        self.state = replace(state, previous_command=commands, residual=residual,
+                             velocity_estimate=base + chosen_dv + residual,
+                             pending_model_velocity=base + chosen_dv, pending_from_valid=valid)
+        return PlanResult(commands, best, costs, base, residual)

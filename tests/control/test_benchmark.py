@@ -1,0 +1,207 @@
+"""The study runner end to end on tiny untrained checkpoints: rows, pairing, resume, bad input, plot."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from aquajepa.cli import app
+from aquajepa.evaluation.closed_loop import RECORD_COLUMNS, STUDIES, load_trajectory, run_study, study_size
+from aquajepa.evaluation.trajectory_plot import plot_scenario, record_episode_video
+from aquajepa.models.registry import get
+from aquajepa.models.world_model import WorldModel
+from aquajepa.sim import factorial_scenarios
+from aquajepa.train.checkpoint import save_checkpoint
+
+IMAGE = (32, 40)
+SEEDS = (11,)
+
+
+def save_untrained(root, method, seed, drop_prefix=None):
+    torch.manual_seed(seed)
+    model = WorldModel(get(method), IMAGE, torch.zeros(15), torch.ones(15), seed=seed)
+    state = None
+    if drop_prefix is not None:
+        state = {k: v for k, v in model.state_dict().items() if not k.startswith(drop_prefix)}
+    return save_checkpoint(model, root / method / f"seed{seed}", {"note": "untrained test model"},
+                           state_dict=state)
+
+
+@pytest.fixture(scope="module")
+def models_dir(tmp_path_factory):
+    root = tmp_path_factory.mktemp("models")
+    for method in {m for study in STUDIES.values() for m in study if m != "reactive"}:
+        for seed in SEEDS:
+            save_untrained(root, method, seed)
+    return root
+
+
+@pytest.fixture(scope="module")
+def short_scenarios():
+    chosen = [s for s in factorial_scenarios(1) if s.jerlov == 0.10 and s.layout != "north_slalom"][:2]
+    return [replace(s, duration=2.0, dvl_loss_windows=((0.5, 1.0),)) for s in chosen]
+
+
+def test_ensemble_study_rows_pairing_and_resume(models_dir, short_scenarios, tmp_path):
+    out = tmp_path / "ens"
+    first = run_study(models_dir, "ensemble", out, scenarios=short_scenarios, methods=["reactive", "state_only"],
+                      seeds=SEEDS, progress=False)
+    assert len(first) == 4
+    reactive_shard = out / "shards" / "reactive" / "seed-1" / "open_arc__j0.10__nominal__r0.parquet"
+    stamp = reactive_shard.stat().st_mtime_ns
+    table = run_study(models_dir, "ensemble", out, scenarios=short_scenarios, seeds=SEEDS, progress=False)
+    assert reactive_shard.stat().st_mtime_ns == stamp  # finished shards are not rerun
+    assert list(table.columns) == list(RECORD_COLUMNS)
+    assert len(table) == 6 * 2 and not table.duplicated(["method", "seed", "scenario_id"]).any()
+    assert set(table["method"]) == set(STUDIES["ensemble"])
+    assert (table["seed"] == -1).all() and (table["study"] == "ensemble").all()
+    row = table[(table.method == "aquajepa_base") & (table.scenario_id == short_scenarios[1].scenario_id)].iloc[0]
+    assert row["regime"] == short_scenarios[1].scenario_id.split("/")[2]
+    assert row["cell"] == short_scenarios[1].scenario_id.rsplit("/", 1)[0] and row["replicate"] == 0
+    assert row["jerlov"] == 0.10 and row["layout"] == short_scenarios[1].layout
+    assert row["success"] == (row["final_error"] <= 1.0) and row["wall_time"] > 0
+    stored = pd.read_parquet(out / "episodes.parquet")
+    pd.testing.assert_frame_equal(stored, table)
+    # Pairing: every controller starts from identical observations and the same world.
+    for scenario in short_scenarios:
+        trajectories = [load_trajectory(out, m, -1, scenario.scenario_id) for m in STUDIES["ensemble"]]
+        digests = {str(t["initial_observation_digest"]) for t in trajectories}
+        worlds = {str(t["scenario_json"]) for t in trajectories}
+        starts = np.stack([t["position"][0] for t in trajectories])
+        assert len(digests) == 1 and len(worlds) == 1
+        assert np.array_equal(starts, np.repeat(starts[:1], len(starts), axis=0))
+        assert json.loads(worlds.pop())["scenario_id"] == scenario.scenario_id
+    # A second full rerun changes nothing.
+    again = run_study(models_dir, "ensemble", out, scenarios=short_scenarios, seeds=SEEDS, progress=False)
+    pd.testing.assert_frame_equal(again, table)
+    picture = plot_scenario(out, short_scenarios[0].scenario_id, tmp_path / "paths.png")
+    assert picture.stat().st_size > 10_000
+
+
+def test_resume_after_a_partial_controller_run(models_dir, short_scenarios, tmp_path):
+    out = tmp_path / "seedwise"
+    run_study(models_dir, "seedwise", out, scenarios=short_scenarios, methods=["state_only"], seeds=SEEDS,
+              progress=False)
+    done = out / "shards" / "state_only" / "seed11"
+    victim = done / "open_arc__j0.10__nominal__r0.parquet"
+    kept = sorted(done.glob("*.parquet"))
+    assert len(kept) == 2
+    victim.unlink()  # as if killed before this shard was written
+    other = next(p for p in kept if p != victim)
+    stamp = other.stat().st_mtime_ns
+    table = run_study(models_dir, "seedwise", out, scenarios=short_scenarios, methods=["state_only"], seeds=SEEDS,
+                      progress=False)
+    assert victim.is_file() and other.stat().st_mtime_ns == stamp
+    assert len(table) == 2 and (table["seed"] == 11).all()
+    assert not list(out.rglob("*.tmp"))
+    # The resumed study equals an uninterrupted one (the lost episode's whole batch is rerun).
+    fresh = run_study(models_dir, "seedwise", tmp_path / "fresh", scenarios=short_scenarios, methods=["state_only"],
+                      seeds=SEEDS, progress=False)
+    pd.testing.assert_frame_equal(table.drop(columns="wall_time"), fresh.drop(columns="wall_time"))
+
+
+def test_bad_inputs_write_nothing(models_dir, short_scenarios, tmp_path):
+    out = tmp_path / "never"
+    with pytest.raises(ValueError, match="unknown study"):
+        run_study(models_dir, "weekly", out, scenarios=short_scenarios, progress=False)
+    with pytest.raises(ValueError, match="does not exist"):
+        run_study(tmp_path / "nowhere", "ensemble", out, scenarios=short_scenarios, progress=False)
+    broken = tmp_path / "broken"
+    for method in STUDIES["ensemble"][1:]:
+        save_untrained(broken, method, 11, drop_prefix="velocity_head" if method == "supervised" else None)
+    with pytest.raises(ValueError, match=r"supervised/seed11.*cannot drive the planner"):
+        run_study(broken, "ensemble", out, scenarios=short_scenarios, seeds=SEEDS, progress=False)
+    with pytest.raises(ValueError, match="missing checkpoint"):
+        run_study(broken, "ensemble", out, scenarios=short_scenarios, seeds=(11, 22), progress=False)
+    with pytest.raises(ValueError, match="not in the 'seedwise' study"):
+        run_study(models_dir, "seedwise", out, scenarios=short_scenarios, methods=["reactive"], seeds=SEEDS,
+                  progress=False)
+    assert not out.exists()
+    runner = CliRunner()
+    result = runner.invoke(app, ["benchmark", "--models", str(models_dir), "--study", "weekly", "--out", str(out)])
+    assert result.exit_code == 2 and "unknown study" in result.output
+    result = runner.invoke(app, ["benchmark", "--models", str(tmp_path / "nowhere"), "--study", "ensemble",
+                                 "--out", str(out)])
+    assert result.exit_code == 2 and "does not exist" in result.output
+    result = runner.invoke(app, ["benchmark", "--models", str(models_dir), "--study", "ensemble", "--out", str(out),
+                                 "--image-size", "big"])
+    assert result.exit_code == 2 and "HxW" in result.output
+    assert not out.exists()
+
+
+def test_conflicting_out_dir_is_refused(models_dir, short_scenarios, tmp_path):
+    out = tmp_path / "r"
+    run_study(models_dir, "ensemble", out, scenarios=short_scenarios[:1], methods=["reactive"], seeds=SEEDS,
+              progress=False)
+    before = sorted(p.name for p in out.rglob("*"))
+    with pytest.raises(ValueError, match="different run"):
+        run_study(models_dir, "ensemble", out, scenarios=short_scenarios, methods=["reactive"], seeds=SEEDS,
+                  progress=False)
+    assert sorted(p.name for p in out.rglob("*")) == before
+
+
+def test_results_of_other_checkpoints_are_not_mixed(models_dir, short_scenarios, tmp_path):
+    out = tmp_path / "mix"
+    run_study(models_dir, "seedwise", out, scenarios=short_scenarios[:1], methods=["state_only"], seeds=SEEDS,
+              progress=False)
+    retrained = tmp_path / "retrained"
+    save_untrained(retrained, "state_only", 11)
+    (retrained / "state_only" / "seed11" / "metrics.json").write_text('{"note": "another training"}')
+    with pytest.raises(ValueError, match="other state_only/seed11 checkpoints"):
+        run_study(retrained, "seedwise", out, scenarios=short_scenarios[:1], methods=["state_only"], seeds=SEEDS,
+                  progress=False)
+
+
+def test_study_sizes():
+    assert study_size("ensemble") == 720 and study_size("seedwise") == 2160
+
+
+def test_killed_run_restarts_where_it_stopped(models_dir, short_scenarios, tmp_path, monkeypatch):
+    from aquajepa.evaluation import closed_loop
+
+    out = tmp_path / "killed"
+    real_write = closed_loop.ShardStore.write
+    calls = []
+
+    def dying_write(self, spec, row, trajectory):
+        calls.append(row["scenario_id"])
+        if len(calls) == 2:
+            raise KeyboardInterrupt  # killed while finishing the second episode
+        real_write(self, spec, row, trajectory)
+
+    monkeypatch.setattr(closed_loop.ShardStore, "write", dying_write)
+    with pytest.raises(KeyboardInterrupt):
+        run_study(models_dir, "ensemble", out, scenarios=short_scenarios, methods=["reactive"], seeds=SEEDS,
+                  batch_size=1, progress=False)
+    monkeypatch.setattr(closed_loop.ShardStore, "write", real_write)
+    shards = sorted((out / "shards" / "reactive" / "seed-1").glob("*.parquet"))
+    assert [p.name for p in shards] == [calls[0].replace("/", "__") + ".parquet"]
+    assert not (out / "episodes.parquet").exists()
+    stamp = shards[0].stat().st_mtime_ns
+    ran = []
+    original = closed_loop.run_episodes
+    monkeypatch.setattr(closed_loop, "run_episodes",
+                        lambda c, batch, *a, **k: ran.extend(s.scenario_id for s in batch) or original(c, batch, *a, **k))
+    table = run_study(models_dir, "ensemble", out, scenarios=short_scenarios, methods=["reactive"], seeds=SEEDS,
+                      batch_size=1, progress=False)
+    assert ran == [calls[1]] and shards[0].stat().st_mtime_ns == stamp
+    assert sorted(table["scenario_id"]) == sorted(s.scenario_id for s in short_scenarios)
+
+
+def test_episode_video_of_the_reactive_controller(short_scenarios, tmp_path):
+    from PIL import Image
+
+    path = record_episode_video(None, "ensemble", "reactive", short_scenarios[0], tmp_path / "episode.gif",
+                                image_size=IMAGE)
+    with Image.open(path) as gif:
+        assert gif.n_frames == 4  # replans at 0, 0.5, 1.0, 1.5 s
+    with pytest.raises(ValueError, match="no controller"):
+        record_episode_video(None, "ensemble", "reactive", short_scenarios[0], tmp_path / "x.gif", seed=11)
+    with pytest.raises(ValueError, match="gif"):
+        record_episode_video(None, "ensemble", "reactive", short_scenarios[0], tmp_path / "x.mp4", image_size=IMAGE)

@@ -1,0 +1,186 @@
+"""Closed loop: oracle planning, 2 Hz hold, DVL-loss handling, reactive law, metrics."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from aquajepa.control.candidates import PrimitiveBasis, build_candidates, candidate_names
+from aquajepa.control.planner import REPLAN_EVERY, desired_velocity
+from aquajepa.evaluation.closed_loop import (
+    PlannerController,
+    ReactiveController,
+    episode_metrics,
+    goal_in_body,
+    quaternion_to_matrix,
+    run_episodes,
+    zero_invalid_dvl,
+)
+from aquajepa.sim import BatchedUnderwaterEnv, SensorConfig
+from aquajepa.sim.vehicle import allocation_matrix
+
+SENSORS = SensorConfig(image_height=32, image_width=40)
+
+
+@pytest.fixture(scope="module")
+def basis():
+    return PrimitiveBasis.from_allocation()
+
+
+class RecordingEnv(BatchedUnderwaterEnv):
+    """Records the ``observe`` flag of every step."""
+
+    def __init__(self, scenarios, sensors):
+        super().__init__(scenarios, sensors)
+        self.observed: list[bool] = []
+
+    def step(self, actions, observe=True):
+        self.observed.append(observe)
+        return super().step(actions, observe=observe)
+
+
+def oracle_factory(oracle_class, holder: dict):
+    def make(scenarios, sensors):
+        env = BatchedUnderwaterEnv(scenarios, sensors)
+        holder["oracle"].__init__(env)
+        return env
+    return make
+
+
+def test_oracle_planner_picks_the_oracles_best_and_reaches_the_goal(basis, open_water_scenario, oracle_class):
+    env = BatchedUnderwaterEnv([open_water_scenario], SENSORS)
+    obs, info = env.reset()
+    oracle = oracle_class(env)
+    controller = PlannerController(oracle, basis, use_residual=False)
+    controller.reset(1)
+    goal_body = goal_in_body(info["goal"], info["position"], info["quaternion"])
+    command, best = controller.act(obs, goal_body, info["dvl_valid"])
+    # Independent brute force: roll out each candidate, J with the hand-written formula (sonar 0, M = 1).
+    candidates = build_candidates(basis, torch.as_tensor(goal_body, dtype=torch.float32), torch.zeros(1, 8),
+                                  torch.as_tensor(obs["proprio"][:, :3])).double().numpy()[0]
+    v_now = obs["proprio"][0, :3].astype(np.float64)
+    target = desired_velocity(torch.as_tensor(goal_body)).numpy()[0]
+    costs = [np.abs(v_now + oracle.rollout(0, seq) - target).sum() + 0.001 * np.abs(seq).sum()
+             + 0.005 * np.abs(seq[0]).sum() for seq in candidates]
+    assert int(best[0]) == int(np.argmin(costs))
+    assert np.allclose(command[0], candidates[int(np.argmin(costs)), 0], atol=1e-6)
+    assert candidate_names()[int(best[0])].startswith(("goal_", "surge+"))  # goal is straight ahead
+    env.close()
+
+    holder = {"oracle": oracle_class.__new__(oracle_class)}
+    controller = PlannerController(holder["oracle"], basis, use_residual=False)
+    (result,) = run_episodes(controller, [open_water_scenario], SENSORS,
+                             env_factory=oracle_factory(oracle_class, holder))
+    assert result.metrics["success"]
+    assert result.metrics["final_error"] < 0.5
+    assert not result.metrics["collision"]
+
+
+class LinearPredictor:
+    """dv = 0.02 x commanded force of the first command; flat sonar; proprio-only (no images)."""
+
+    image_size = None
+
+    def __init__(self):
+        self.alloc = torch.as_tensor(allocation_matrix(), dtype=torch.float32)
+        self.inputs: list[dict] = []
+
+    def __call__(self, inputs, candidates, dt):
+        self.inputs.append({k: v.clone() for k, v in inputs.items()})
+        dv = 0.02 * candidates[:, :, 0, :] @ self.alloc[:3].T
+        return {"dv": dv[None], "sonar_profile": torch.zeros(1, *candidates.shape[:2], 32)}
+
+
+class StateRecordingController(PlannerController):
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.residuals: list[torch.Tensor] = []
+
+    def act(self, obs, goal_body, dvl_valid):
+        out = super().act(obs, goal_body, dvl_valid)
+        self.residuals.append(self.planner.state.residual.clone())
+        return out
+
+
+def test_hold_between_updates_and_observation_only_at_replans(basis, open_water_scenario):
+    envs = []
+
+    def make(scenarios, sensors):
+        envs.append(RecordingEnv(scenarios, sensors))
+        return envs[-1]
+
+    controller = PlannerController(LinearPredictor(), basis)
+    (result,) = run_episodes(controller, [open_water_scenario], SENSORS, env_factory=make)
+    commands = result.trajectory["commands"]
+    steps = len(commands)
+    assert steps == 160
+    assert list(result.trajectory["replan_steps"]) == list(range(0, steps, REPLAN_EVERY))
+    blocks = commands.reshape(-1, REPLAN_EVERY, 8)
+    assert np.array_equal(blocks, np.repeat(blocks[:, :1], REPLAN_EVERY, axis=1))
+    assert np.abs(np.diff(blocks[:, 0], axis=0)).sum() > 0  # it does replan
+    observed = envs[0].observed
+    assert observed == [(t + 1) % REPLAN_EVERY == 0 and t + 1 < steps for t in range(steps)]
+
+
+def test_dvl_loss_zeroes_inputs_and_pauses_the_residual(basis, open_water_scenario):
+    predictor = LinearPredictor()
+    controller = StateRecordingController(predictor, basis)
+    (result,) = run_episodes(controller, [open_water_scenario], SENSORS)
+    replan_times = result.trajectory["time"][result.trajectory["replan_steps"]]
+    lost = (replan_times >= 5.0) & (replan_times < 8.0)
+    assert lost.sum() == 6
+    valid_flags = result.trajectory["dvl_valid"][result.trajectory["replan_steps"]]
+    assert np.array_equal(valid_flags, ~lost)
+    for inputs, is_lost in zip(predictor.inputs, lost, strict=True):
+        velocity, altitude = inputs["proprio"][0, :3], inputs["proprio"][0, 14]
+        if is_lost:
+            assert torch.equal(velocity, torch.zeros(3)) and altitude.item() == 0.0
+            assert inputs["dvl_valid"].item() == 0.0
+        else:
+            assert altitude.item() > 1.0 and inputs["dvl_valid"].item() == 1.0
+    residuals = torch.stack(controller.residuals)[:, 0]
+    lost_index = np.flatnonzero(lost)
+    # Frozen from the last valid replan through the loss window and the first replan after it.
+    frozen = residuals[lost_index[0] - 1]
+    for i in [*lost_index, lost_index[-1] + 1]:
+        assert torch.equal(residuals[i], frozen)
+    assert residuals[: lost_index[0]].abs().sum() > 0  # it adapts while valid
+    assert not torch.equal(residuals[lost_index[-1] + 2], frozen)
+
+
+def test_zero_invalid_dvl_enforces_zeros():
+    proprio = np.arange(30, dtype=np.float32).reshape(2, 15) + 1
+    out = zero_invalid_dvl(proprio, np.array([True, False]))
+    assert np.array_equal(out[0], proprio[0])
+    assert np.array_equal(out[1, :3], np.zeros(3)) and out[1, 14] == 0.0
+    assert np.array_equal(out[1, 3:14], proprio[1, 3:14])
+    assert proprio[1, 0] == 16.0  # input untouched
+
+
+def test_reactive_reaches_open_water_goal_with_documented_clearance(basis, open_water_scenario):
+    (result,) = run_episodes(ReactiveController(basis), [open_water_scenario], SENSORS)
+    m = result.metrics
+    assert m["success"] and m["final_error"] < 0.5
+    assert not m["collision"]
+    assert m["min_clearance"] >= 1.5  # docs/planner.md: the open-water path keeps >= 1.5 m
+    assert np.abs(result.trajectory["commands"]).max() <= 0.45 + 1e-9
+
+
+def test_goal_in_body_rotates_world_displacement():
+    yaw = np.pi / 2  # body x points north
+    quat = np.array([[np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]])
+    body = goal_in_body(np.array([[1.0, 5.0, -1.0]]), np.array([[1.0, 1.0, -2.0]]), quat)
+    assert np.allclose(body, [[4.0, 0.0, 1.0]])
+    assert np.allclose(quaternion_to_matrix(np.array([1.0, 0, 0, 0])), np.eye(3))
+
+
+def test_episode_metrics_by_hand():
+    distance = np.array([3.0, 2.0, 0.9])
+    clearance = np.array([2.0, 1.5, 0.7, 1.0])
+    commands = np.zeros((3, 8))
+    commands[1, 0], commands[2, 0], commands[2, 1] = 0.3, 0.1, -0.2
+    m = episode_metrics(distance, clearance, np.array([False, True, False]), commands)
+    assert m == {"success": True, "final_error": 0.9, "mean_error": pytest.approx(5.9 / 3), "collision": True,
+                 "min_clearance": 0.7, "command_tv": pytest.approx(0.3 + 0.2 + 0.2)}
+    assert not episode_metrics(np.array([1.01]), np.array([1.0]), np.array([False]), commands[:1])["success"]
