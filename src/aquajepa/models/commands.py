@@ -7,3 +7,11 @@ import typer
 
 def register(app: typer.Typer) -> None:
     """Add this stage's sub-commands to ``app``."""
+
+    @app.command("methods")
+    def methods() -> None:
+        """List the trained methods and ablations, one line each."""
+        from aquajepa.models.registry import METHODS
+
+        for config in METHODS.values():
+            typer.echo(config.summary())
