@@ -12,7 +12,10 @@ from aquajepa.pipeline import commands as pipeline_commands
 from aquajepa.sim import commands as sim_commands
 from aquajepa.train import commands as train_commands
 
-app = typer.Typer(no_args_is_help=True, add_completion=False, help=__doc__)
+app = typer.Typer(no_args_is_help=True, add_completion=False,
+                  help="AquaJEPA: simulate a BlueROV2 Heavy, collect episodes, train the world-model family, "
+                       "plan in closed loop and report the paper's tables. Start with `aquajepa reproduce "
+                       "--preset quick --out runs/quick`.")
 
 for stage in (sim_commands, data_commands, models_commands, train_commands, control_commands,
               evaluation_commands, pipeline_commands):
