@@ -4,7 +4,9 @@ core, and 120 environments batched. Untrained registry models (weights do not ch
 Prints medians (ms) of: the planner math alone (library + cost + argmin); scoring the library
 from already encoded observations (3 members' transition + heads + cost: the per-candidate
 work); a full replan including encoding every observation by every member (fp32 and bf16
-autocast); and the explicit ensemble std against ``torch.var``.
+autocast); the action summary of the whole library (``nn.GRU`` over every B x C row, the
+previous path, against the unrolled GRU over the distinct candidate columns); and the explicit
+ensemble std against ``torch.var``.
 
     .venv/bin/python benchmarks/planner_latency.py [--threads 1] [--image-size 96x128] [--repeats 30]
 """
@@ -27,7 +29,7 @@ from aquajepa.control.planner import (
     select_first_command,
 )
 from aquajepa.models.registry import get
-from aquajepa.models.world_model import WorldModel
+from aquajepa.models.world_model import WorldModel, candidate_action_summary
 
 
 def median_ms(fn, repeats: int, warmup: int = 3) -> float:
@@ -93,6 +95,13 @@ def measure(batch: int, models, basis, image_size, repeats: int) -> str:
         planner.reset(batch)
         t = median_ms(lambda planner=planner: planner.plan(inputs, vel, valid, goal), repeats)
         line.append(f"full replan {'bf16' if amp else 'fp32'} {t:9.2f} ms")
+    gru = models[0].action_encoder
+    cands = build_candidates(basis, goal, prev, vel)
+    with torch.inference_mode():
+        legacy = median_ms(lambda: gru(cands.reshape(batch * NUM_CANDIDATES, 5, 8))[1][-1], repeats)
+        unrolled = median_ms(lambda: candidate_action_summary(gru, cands), repeats)
+    line.append(f"action summary nn.GRU {legacy:.2f} ms vs distinct columns {unrolled:.2f} ms "
+                f"({legacy / unrolled:.1f}x)")
     return " | ".join(line)
 
 

@@ -205,3 +205,59 @@ def test_episode_video_of_the_reactive_controller(short_scenarios, tmp_path):
         record_episode_video(None, "ensemble", "reactive", short_scenarios[0], tmp_path / "x.gif", seed=11)
     with pytest.raises(ValueError, match="gif"):
         record_episode_video(None, "ensemble", "reactive", short_scenarios[0], tmp_path / "x.mp4", image_size=IMAGE)
+
+
+def test_parallel_workers_give_the_serial_rows(models_dir, short_scenarios, tmp_path):
+    methods = ["reactive", "state_only", "aquajepa_base"]
+    serial = run_study(models_dir, "ensemble", tmp_path / "serial", scenarios=short_scenarios, methods=methods,
+                       seeds=SEEDS, progress=False, torch_threads=1)
+    parallel = run_study(models_dir, "ensemble", tmp_path / "parallel", scenarios=short_scenarios, methods=methods,
+                         seeds=SEEDS, progress=False, torch_threads=1, workers=2)
+    assert len(parallel) == 6 and set(parallel["method"]) == set(methods)
+    pd.testing.assert_frame_equal(serial.drop(columns="wall_time"), parallel.drop(columns="wall_time"))
+    for method in methods:
+        for s in short_scenarios:
+            a = load_trajectory(tmp_path / "serial", method, -1, s.scenario_id)
+            b = load_trajectory(tmp_path / "parallel", method, -1, s.scenario_id)
+            assert np.array_equal(a["commands"], b["commands"]) and np.array_equal(a["position"], b["position"])
+    with pytest.raises(ValueError, match="workers"):
+        run_study(models_dir, "ensemble", tmp_path / "bad", scenarios=short_scenarios, methods=methods,
+                  seeds=SEEDS, progress=False, workers=0)
+    assert not (tmp_path / "bad").exists()
+
+
+def test_image_free_controller_skips_rendering_without_changing_its_episodes(models_dir, short_scenarios):
+    from aquajepa.control.candidates import PrimitiveBasis
+    from aquajepa.evaluation.closed_loop import (
+        ControllerSpec,
+        build_controller,
+        load_checked_model,
+        run_episodes,
+    )
+    from aquajepa.sim import BatchedUnderwaterEnv, SensorConfig
+
+    spec = ControllerSpec("state_only", 11, (models_dir / "state_only" / "seed11",))
+    models = {c: load_checked_model(c, spec.method) for c in spec.checkpoints}
+    basis = PrimitiveBasis.from_allocation()
+    sensors = SensorConfig(image_height=IMAGE[0], image_width=IMAGE[1])
+    controller = build_controller(spec, models, basis)
+    assert not controller.needs_images
+    rendered = []
+
+    class CountingEnv(BatchedUnderwaterEnv):
+        def step(self, actions, observe=True):
+            rendered.append(observe)
+            return super().step(actions, observe=observe)
+
+    lean = run_episodes(controller, short_scenarios, sensors, env_factory=CountingEnv, skip_unused_images=True)
+    assert len(rendered) == 20 and not any(rendered)
+    full = run_episodes(controller, short_scenarios, sensors, env_factory=CountingEnv)
+    assert sum(rendered) == 3  # after steps 5, 10, 15 of 20
+    for a, b in zip(lean, full, strict=True):
+        assert a.metrics | {"wall_time": 0} == b.metrics | {"wall_time": 0}
+        for key in ("commands", "position", "chosen_candidate", "initial_observation_digest"):
+            assert np.array_equal(a.trajectory[key], b.trajectory[key]), key
+    image_model = build_controller(ControllerSpec("aquajepa_base", 11, (models_dir / "aquajepa_base" / "seed11",)),
+                                   {models_dir / "aquajepa_base" / "seed11": load_checked_model(
+                                       models_dir / "aquajepa_base" / "seed11", "aquajepa_base")}, basis)
+    assert image_model.needs_images

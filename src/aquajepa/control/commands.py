@@ -21,7 +21,10 @@ def register(app: typer.Typer) -> None:
             "--image-size", help="HxW rendered by the simulator (default: the models' size)")] = None,
         batch_size: Annotated[int | None, typer.Option(
             "--batch-size", min=1, help="max environments per lockstep batch (default: all)")] = None,
-        threads: Annotated[int | None, typer.Option("--threads", min=1, help="torch threads")] = None,
+        threads: Annotated[int | None, typer.Option(
+            "--threads", min=1, help="torch threads (per worker; default 1 with --workers > 1)")] = None,
+        workers: Annotated[int, typer.Option(
+            "--workers", min=1, help="processes running controller batches in parallel")] = 1,
         seeds: Annotated[str, typer.Option("--seeds", help="training seeds, comma-separated")] = "11,22,33",
         progress: Annotated[bool, typer.Option("--progress/--no-progress")] = True,
     ) -> None:
@@ -32,7 +35,8 @@ def register(app: typer.Typer) -> None:
             size = parse_image_size(image_size) if image_size else None
             seed_list = parse_seeds(seeds)
             table = run_study(models, study, out, replicates=replicates, image_size=size, seeds=seed_list,
-                              batch_size=batch_size, progress=progress, torch_threads=threads)
+                              batch_size=batch_size, progress=progress, torch_threads=threads,
+                              workers=workers)
         except ValueError as error:
             typer.echo(f"error: {error}", err=True)
             raise typer.Exit(2) from None

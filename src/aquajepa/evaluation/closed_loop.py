@@ -229,12 +229,24 @@ class PlannerController:
         self.predictor = predictor
         self.planner = RecedingHorizonPlanner(predictor, basis, use_residual=use_residual)
 
+    @property
+    def needs_images(self) -> bool:
+        """Whether any member reads camera or sonar; if not, the loop need not render them."""
+        models = getattr(self.predictor, "models", None)
+        if models is None:
+            return self.predictor.image_size is not None
+        return any(getattr(m.config, "use_camera", True) or getattr(m.config, "use_sonar", True) for m in models)
+
     def reset(self, batch: int) -> None:
         self.planner.reset(batch)
 
     def act(self, obs: dict[str, np.ndarray], goal_body: np.ndarray, dvl_valid: np.ndarray
             ) -> tuple[np.ndarray, np.ndarray]:
-        """(N, 8) commands and (N,) chosen candidate index from the observations at a replan."""
+        """(N, 8) commands and (N,) chosen candidate index from the observations at a replan.
+
+        ``obs`` may lack camera and sonar only when no member reads them (``needs_images``
+        False); blank images of the model size are passed instead.
+        """
         import torch
 
         proprio = zero_invalid_dvl(obs["proprio"], dvl_valid)
@@ -242,7 +254,14 @@ class PlannerController:
         if self.predictor.image_size is not None:
             from aquajepa.data.windows import observation_to_tensors
 
-            inputs = observation_to_tensors({**obs, "proprio": proprio}, tuple(self.predictor.image_size))
+            h, w = self.predictor.image_size
+            if "camera" in obs and "sonar" in obs:
+                inputs = observation_to_tensors({**obs, "proprio": proprio}, (h, w))
+            elif self.needs_images:
+                raise ValueError("the planner's models read camera/sonar but the observation has none")
+            else:
+                n = proprio.shape[0]
+                inputs.update(camera=torch.zeros(n, 3, h, w), sonar=torch.zeros(n, 1, h, w))
         inputs["dvl_valid"] = torch.from_numpy(np.asarray(dvl_valid, dtype=np.float32))
         result = self.planner.plan(inputs, torch.from_numpy(proprio[:, DVL_VELOCITY]),
                                    torch.from_numpy(np.asarray(dvl_valid, dtype=bool)),
@@ -252,6 +271,8 @@ class PlannerController:
 
 class ReactiveController:
     """The model-free goal-seeking law of :mod:`aquajepa.control.reactive` (reads the raw sonar)."""
+
+    needs_images = True  # it reads the raw sonar (the simulator renders camera and sonar together)
 
     def __init__(self, basis) -> None:
         self.basis = basis
@@ -292,11 +313,15 @@ class EpisodeResult:
 
 
 def run_episodes(controller, scenarios: Sequence, sensors, on_step: Callable[[], None] | None = None,
-                 env_factory: Callable[[list, Any], Any] | None = None) -> list[EpisodeResult]:
+                 env_factory: Callable[[list, Any], Any] | None = None,
+                 skip_unused_images: bool = False) -> list[EpisodeResult]:
     """Drive ``controller`` through ``scenarios`` (equal durations) in one lockstep batch.
 
     Replans every 5 steps (2 Hz) on full observations and holds the command in between, where
-    camera and sonar are not rendered. ``wall_time`` is the batch's wall time divided by N.
+    camera and sonar are not rendered. With ``skip_unused_images`` (the study runner), a
+    controller whose ``needs_images`` is False (the state-only ensemble) never has them rendered
+    after the reset (whose observation is the pairing witness); its episodes are unchanged, since
+    no member reads them. ``wall_time`` is the batch's wall time divided by N.
     ``env_factory(scenarios, sensors)`` replaces ``BatchedUnderwaterEnv`` (oracles, instrumentation).
     """
     from aquajepa.control.planner import REPLAN_EVERY
@@ -307,6 +332,7 @@ def run_episodes(controller, scenarios: Sequence, sensors, on_step: Callable[[],
         raise ValueError(f"scenarios of one batch must share a duration, got {sorted(durations)}")
     steps = int(round(durations.pop() / CONTROL_DT))
     n = len(scenarios)
+    render_images = not skip_unused_images or bool(getattr(controller, "needs_images", True))
     start = time.perf_counter()
     env = (env_factory or BatchedUnderwaterEnv)(list(scenarios), sensors)
     try:
@@ -328,7 +354,7 @@ def run_episodes(controller, scenarios: Sequence, sensors, on_step: Callable[[],
                 commands = np.where(done[:, None], 0.0, commands)  # finished episodes idle
                 replans.append(t)
                 chosen.append(best)
-            observe = (t + 1) % REPLAN_EVERY == 0 and t + 1 < steps
+            observe = render_images and (t + 1) % REPLAN_EVERY == 0 and t + 1 < steps
             obs, _, terminated, truncated, info = env.step(commands, observe=observe)
             commands_log.append(commands.copy())
             position.append(np.asarray(info["position"], np.float64))
@@ -482,7 +508,8 @@ def _check_manifest(out_dir: Path, manifest: dict[str, Any]) -> None:
 def run_study(models_dir: str | Path | None, study: str, out_dir: str | Path, replicates: int = 5,
               image_size: tuple[int, int] | None = None, scenarios: Sequence | None = None,
               methods: Sequence[str] | None = None, seeds: Sequence[int] = TRAINING_SEEDS,
-              batch_size: int | None = None, progress: bool = True, torch_threads: int | None = None):
+              batch_size: int | None = None, progress: bool = True, torch_threads: int | None = None,
+              workers: int = 1):
     """Run (or resume) a closed-loop study and return its episode table (pandas DataFrame).
 
     Args:
@@ -497,7 +524,11 @@ def run_study(models_dir: str | Path | None, study: str, out_dir: str | Path, re
         batch_size: environments per lockstep batch (default: all scenarios); batches are fixed chunks
             of ``scenarios`` and the unit of recomputation on resume.
         progress: show a rich progress bar.
-        torch_threads: ``torch.set_num_threads`` for inference (default: leave as is).
+        torch_threads: ``torch.set_num_threads`` for inference (default: leave as is; 1 per worker
+            process when ``workers > 1``).
+        workers: processes running (controller, batch) units in parallel (spawned, each with its own
+            simulator and models). A unit's rows do not depend on which process ran it, so the
+            results equal a serial run with the same ``batch_size`` and torch threads per process.
 
     Bad input (unknown study or method, missing models dir/checkpoints, a checkpoint that cannot
     drive the planner, a conflicting ``out_dir``) raises ValueError before anything is written.
@@ -510,6 +541,8 @@ def run_study(models_dir: str | Path | None, study: str, out_dir: str | Path, re
     specs = study_controllers(models_dir, study, seeds, methods)
     if batch_size is not None and batch_size < 1:
         raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+    if int(workers) < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
     scenarios = list(scenarios) if scenarios is not None else factorial_scenarios(replicates)
     if not scenarios:
         raise ValueError("no scenarios to run")
@@ -553,19 +586,102 @@ def run_study(models_dir: str | Path | None, study: str, out_dir: str | Path, re
     total = sum(int(round(batch[0].duration / CONTROL_DT)) for _, batch in plan)
     with _progress(progress) as bar:
         task = bar.add_task(f"{study} study", total=max(total, 1))
-        for spec, batch in plan:
-            bar.update(task, description=f"{study}: {spec.label} x {len(batch)}")
-            controller = build_controller(spec, models, basis)
-            for result in run_episodes(controller, batch, sensors, on_step=lambda: bar.advance(task)):
-                sid = result.scenario.scenario_id
-                if store.is_done(spec, sid):
-                    continue
-                row = {"study": study, "method": spec.method, "seed": spec.seed, "scenario_id": sid,
-                       **factors[sid], **result.metrics}
-                store.write(spec, row, result.trajectory)
+        if int(workers) > 1 and len(plan) > 1:
+            _run_plan_in_workers(plan, int(workers), torch_threads, study, factors, sensors, out_dir,
+                                 lambda steps: bar.advance(task, steps))
+        else:
+            for spec, batch in plan:
+                bar.update(task, description=f"{study}: {spec.label} x {len(batch)}")
+                controller = build_controller(spec, models, basis)
+                run_and_store_batch(controller, spec, batch, sensors, store, study, factors,
+                                    on_step=lambda: bar.advance(task))
     table = store.rows([ControllerSpec(m, s) for m, s in controller_keys(study, seeds)], ids)
     _atomic_write(out_dir / "episodes.parquet", lambda tmp: table.to_parquet(tmp, index=False))
     return table
+
+
+def run_and_store_batch(controller, spec: ControllerSpec, batch: Sequence, sensors, store: ShardStore,
+                        study: str, factors: dict[str, dict[str, Any]],
+                        on_step: Callable[[], None] | None = None) -> None:
+    """Run one (controller, batch) unit and write the shards of its episodes that are not done yet."""
+    for result in run_episodes(controller, batch, sensors, on_step=on_step, skip_unused_images=True):
+        sid = result.scenario.scenario_id
+        if store.is_done(spec, sid):
+            continue
+        row = {"study": study, "method": spec.method, "seed": spec.seed, "scenario_id": sid,
+               **factors[sid], **result.metrics}
+        store.write(spec, row, result.trajectory)
+
+
+PROGRESS_EVERY = 10  # steps a worker batches into one progress message
+
+
+def _worker_unit(spec: ControllerSpec, batch: Sequence, threads: int, study: str,
+                 factors: dict[str, dict[str, Any]], sensors, out_dir: Path, queue) -> int:
+    """One (controller, batch) unit inside a worker process: load, run, write its shards.
+
+    Returns the number of steps it ran; progress goes to ``queue`` in blocks of PROGRESS_EVERY.
+    """
+    import torch
+
+    from aquajepa.control.candidates import PrimitiveBasis
+
+    torch.set_num_threads(threads)
+    models = {c: load_checked_model(c, spec.method) for c in spec.checkpoints}
+    controller = build_controller(spec, models, PrimitiveBasis.from_allocation())
+    pending = [0]
+
+    def on_step() -> None:
+        pending[0] += 1
+        if pending[0] == PROGRESS_EVERY:
+            queue.put(pending[0])
+            pending[0] = 0
+
+    run_and_store_batch(controller, spec, batch, sensors, ShardStore(out_dir), study, factors, on_step)
+    if pending[0]:
+        queue.put(pending[0])
+    return len(batch)
+
+
+def _run_plan_in_workers(plan: Sequence, workers: int, torch_threads: int | None, study: str,
+                         factors: dict[str, dict[str, Any]], sensors, out_dir: Path,
+                         advance: Callable[[int], None]) -> None:
+    """Run the (controller, batch) units of ``plan`` in ``workers`` spawned processes, in plan order.
+
+    Each unit is whole (same environments, same inference batch) wherever it runs, so the rows
+    equal a serial run's. The first failing unit cancels the rest and its error is raised.
+    """
+    import multiprocessing
+    import queue as queue_module
+    from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
+
+    context = multiprocessing.get_context("spawn")  # no forked copy of torch/OpenGL state
+    threads = int(torch_threads) if torch_threads is not None else 1
+    with context.Manager() as manager, ProcessPoolExecutor(min(workers, len(plan)), mp_context=context) as pool:
+        progress = manager.Queue()
+        futures = [pool.submit(_worker_unit, spec, list(batch), threads, study,
+                               {s.scenario_id: factors[s.scenario_id] for s in batch}, sensors, out_dir, progress)
+                   for spec, batch in plan]
+
+        def drain() -> None:
+            while True:
+                try:
+                    advance(progress.get_nowait())
+                except queue_module.Empty:
+                    return
+
+        try:
+            pending = set(futures)
+            while pending:
+                done, pending = wait(pending, timeout=0.5, return_when=FIRST_EXCEPTION)
+                drain()
+                for future in done:
+                    future.result()  # re-raise a worker's error here
+        except BaseException:
+            for future in futures:
+                future.cancel()
+            raise
+        drain()
 
 
 class _NoProgress:
