@@ -30,6 +30,15 @@ def _peak_rss_mib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
+def _load_average() -> str:
+    """The 1-minute load average: single figures on a shared 2-core machine swing with it."""
+    try:
+        with open("/proc/loadavg") as handle:
+            return handle.read().split()[0]
+    except OSError:
+        return "-"
+
+
 def build_straightforward(model):
     """The straightforward variant of ``model``: conv biases, and its GRU run under autocast."""
     import copy
@@ -146,8 +155,13 @@ def main() -> None:
                          args.device)
         print(json.dumps(result))
         return
+    print(f"method {args.method}, batch 64, {args.threads} thread(s), {args.steps} timed steps each, medians; "
+          f"load average at start {_load_average()}")
+    print("  optimized = project step: fused AdamW, foreach EMA, get_batch gathering, bias-free convs, fp32 GRU")
+    print("  plain     = straightforward step in the same process: per-tensor AdamW and EMA loops, DataLoader "
+          "collation, conv biases, GRU under autocast")
     print(f"{'size':>7} {'prec':>5} {'step ms':>8} {'samples/s':>10} {'plain/s':>8} {'x plain':>8} "
-          f"{'x issue':>8} {'peak RSS MiB':>13}")
+          f"{'x issue':>8} {'peak RSS MiB':>13} {'load':>5}")
     for size in args.sizes.split(","):
         height, width = (int(v) for v in size.split("x"))
         for precision in args.precisions.split(","):
@@ -160,7 +174,7 @@ def main() -> None:
             versus_issue = f"{r['samples_per_s'] / issue:8.2f}" if issue else f"{'-':>8}"
             print(f"{r['size']:>7} {precision:>5} {1000 * r['step_s']:8.0f} {r['samples_per_s']:10.0f} "
                   f"{r['plain_samples_per_s']:8.0f} {r['ratio_vs_plain']:8.2f} {versus_issue} "
-                  f"{r['peak_rss_mib']:13.0f}", flush=True)
+                  f"{r['peak_rss_mib']:13.0f} {_load_average():>5}", flush=True)
 
 
 if __name__ == "__main__":

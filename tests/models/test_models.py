@@ -8,7 +8,15 @@ from torch import nn
 
 from aquajepa.models import registry
 from aquajepa.models.encoders import ConvEncoder
-from aquajepa.models.world_model import DVL_PROPRIO_INDICES, EMA_MOMENTUM, WorldModel, zero_dvl
+from aquajepa.models.world_model import (
+    DVL_PROPRIO_INDICES,
+    EMA_MOMENTUM,
+    WorldModel,
+    candidate_action_summary,
+    gru_final_state,
+    shared_candidate_columns,
+    zero_dvl,
+)
 from aquajepa.train.objective import training_losses
 from aquajepa.train.synthetic import SyntheticWindowDataset
 
@@ -225,3 +233,35 @@ def test_bad_inputs_fail_clearly(data: SyntheticWindowDataset) -> None:
         model.predict({"camera": batch["camera"]}, batch["actions"], batch["dt"])
     with pytest.raises(ValueError, match="15 entries"):
         WorldModel(registry.get("aquajepa_base"), SIZE, torch.zeros(3), torch.ones(3))
+
+
+def test_planner_action_summary_equals_the_training_gru() -> None:
+    torch.manual_seed(0)
+    gru = torch.nn.GRU(8, 64, batch_first=True)
+    gen = torch.Generator().manual_seed(2)
+    candidates = torch.rand(4, 6, 5, 8, generator=gen) * 2 - 1
+    candidates[:, 1] = candidates[0, 1]  # two columns shared by every environment, four not
+    candidates[:, 4] = 0.0
+    assert shared_candidate_columns(candidates).tolist() == [False, True, False, False, True, False]
+    with torch.no_grad():
+        expected = gru(candidates.reshape(24, 5, 8))[1][-1].reshape(4, 6, 64)
+        torch.testing.assert_close(gru_final_state(gru, candidates.reshape(24, 5, 8)), expected.reshape(24, 64),
+                                   rtol=1e-6, atol=1e-6)
+        torch.testing.assert_close(candidate_action_summary(gru, candidates), expected, rtol=1e-6, atol=1e-6)
+        single = candidate_action_summary(gru, candidates[:1])  # one environment: every column is shared
+        torch.testing.assert_close(single, expected[:1], rtol=1e-6, atol=1e-6)
+    with pytest.raises(ValueError, match="one-layer"):
+        gru_final_state(torch.nn.GRU(8, 64, num_layers=2, batch_first=True), candidates[0])
+
+
+def test_predict_candidates_with_shared_columns_equals_transition(data: SyntheticWindowDataset) -> None:
+    model = make_model("aquajepa_base", data)
+    batch = data.get_batch(range(3))
+    candidates = torch.rand(3, 5, 5, 8, generator=torch.Generator().manual_seed(3)) * 2 - 1
+    candidates[:, :2] = candidates[:1, :2]
+    scored = model.predict_candidates(batch, candidates, batch["dt"], amp=False)
+    with torch.no_grad():
+        z = model.encode(batch).z.repeat_interleave(5, 0)
+        reference = model.heads(model.transition(z, candidates.reshape(15, 5, 8), batch["dt"].repeat_interleave(5, 0)))
+    for key in ("dv", "sonar_profile"):
+        torch.testing.assert_close(scored[key], reference[key].reshape(3, 5, -1), rtol=1e-5, atol=1e-6)

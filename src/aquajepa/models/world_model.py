@@ -54,6 +54,48 @@ def _zero_where_masked(images: torch.Tensor, keep: torch.Tensor) -> torch.Tensor
     return images * keep[:, None, None, None].to(images.dtype)
 
 
+def gru_final_state(gru: nn.GRU, actions: torch.Tensor) -> torch.Tensor:
+    """Final hidden state (N, H) of a one-layer, batch-first ``nn.GRU`` over actions (N, K, I), h0 = 0.
+
+    The same function of the same weights as ``gru(actions)[1][-1]``, unrolled with
+    ``torch.gru_cell`` (the kernel behind ``nn.GRUCell``): on CPU this is faster for short
+    sequences than ``nn.GRU``'s fused path. Inference helper for the planner.
+    """
+    if gru.num_layers != 1 or gru.bidirectional or not gru.batch_first or not gru.bias:
+        raise ValueError("gru_final_state needs a one-layer, unidirectional, batch-first GRU with biases")
+    weights = (gru.weight_ih_l0, gru.weight_hh_l0, gru.bias_ih_l0, gru.bias_hh_l0)
+    h = actions.new_zeros(actions.shape[0], gru.hidden_size)
+    for k in range(actions.shape[1]):
+        h = torch.gru_cell(actions[:, k], h, *weights)
+    return h
+
+
+def shared_candidate_columns(candidates: torch.Tensor) -> torch.Tensor:
+    """(C,) bool: candidate columns whose sequence is identical in every row of candidates (B, C, K, A).
+
+    Fixed primitives (neutral, axis-aligned) are the same for every environment; anything that
+    depends on the goal, the previous command or the velocity generally is not.
+    """
+    same = candidates == candidates[:1]
+    return same.flatten(2).all(dim=2).all(dim=0)
+
+
+def candidate_action_summary(gru: nn.GRU, candidates: torch.Tensor) -> torch.Tensor:
+    """Action summaries q (B, C, H) of candidates (B, C, K, A): :func:`gru_final_state` per sequence,
+    computed once for a column shared by all B rows and broadcast (for 120 environments and the
+    59-candidate library, 3,153 GRU rows instead of 7,080)."""
+    batch, count, steps, width = candidates.shape
+    shared = shared_candidate_columns(candidates)
+    shared_cols = shared.nonzero().squeeze(1)
+    own_cols = (~shared).nonzero().squeeze(1)
+    rows = torch.cat([candidates[0, shared_cols], candidates[:, own_cols].reshape(-1, steps, width)])
+    summary = gru_final_state(gru, rows)
+    q = summary.new_empty(batch, count, summary.shape[-1])
+    q[:, shared_cols] = summary[:len(shared_cols)]
+    q[:, own_cols] = summary[len(shared_cols):].reshape(batch, len(own_cols), summary.shape[-1])
+    return q
+
+
 class WorldModel(nn.Module):
     """One trained method. ``predict``/``predict_candidates`` are the planner's interface.
 
@@ -202,6 +244,14 @@ class WorldModel(nn.Module):
         # LayerNorm/GELU cost more than they save (measured ~7x slower on CPU): float32.
         z_all = z.float()[:, None].expand(batch, count, z.shape[-1]).reshape(batch * count, -1)
         dt_all = dt.float().reshape(batch, 1, 1).expand(batch, count, 1).reshape(batch * count, 1)
-        z_future = self.transition(z_all, candidates.float().reshape(batch * count, steps, ACTION_DIM), dt_all)
+        with torch.autocast(candidates.device.type, enabled=False):
+            if self.action_encoder is not None:
+                # The same function as ``transition``, with the action summary q computed once
+                # per distinct candidate column (q depends on the sequence only).
+                q = candidate_action_summary(self.action_encoder, candidates.float())
+                z_future = self.predictor(torch.cat([z_all, q.reshape(batch * count, -1), dt_all], dim=1))
+            else:
+                flat = candidates.float().reshape(batch * count, steps, ACTION_DIM)
+                z_future = self.transition(z_all, flat, dt_all)
         out = self.heads(z_future)
         return {k: v.reshape(batch, count, -1) for k, v in out.items()}
