@@ -1,0 +1,131 @@
+"""The real smoke preset end to end through the CLI: report produced, rerun cached, Ray run identical."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+for module in ("aquajepa.data.collect", "aquajepa.train.trainer", "aquajepa.evaluation.prediction",
+               "aquajepa.evaluation.closed_loop", "aquajepa.evaluation.report"):
+    pytest.importorskip(module)
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+import pipeline_fake_stages as fake  # noqa: E402
+
+
+def results_digest(run: Path) -> dict[str, str]:
+    """Hashes of the run's results by value: decoded episode arrays (compressed chunk bytes may differ
+    between processes), checkpoints, metrics, tables without wall times. The report page is left out
+    (its text names its run directory and generation time), and so is the trainer's resume state
+    (``state.pt``, a pickle whose bytes are not canonical)."""
+    import hashlib
+
+    from aquajepa.data.store import EpisodeStore
+
+    digest = {k: v for k, v in fake.artifact_digest(run, ("models", "prediction", "closed_loop")).items()
+              if not k.endswith(".pt")}
+    store = EpisodeStore.open(run / "data" / "store")
+    for episode in store.episode_ids():
+        names = sorted(store.episode_attrs(episode)["checksums"])
+        for name, array in store.read_arrays(episode, names).items():
+            digest[f"data/{episode}/{name}"] = hashlib.sha256(array.tobytes()).hexdigest()
+    return digest
+
+
+def _command(out: Path, *extra: str) -> list[str]:
+    script = shutil.which("aquajepa", path=str(Path(sys.executable).parent))
+    command = [script] if script else [sys.executable, "-c", "from aquajepa.cli import main; main()"]
+    return [*command, "reproduce", "--preset", "smoke", "--out", str(out), "--workers", "2", *extra]
+
+
+def _reproduce(out: Path, *extra: str) -> subprocess.CompletedProcess:
+    return subprocess.run(_command(out, *extra), capture_output=True, text=True, timeout=900)
+
+
+def _keys(run: Path) -> dict[str, str]:
+    return {name: job["key"] for name, job in json.loads((run / "manifest.json").read_text())["jobs"].items()}
+
+
+@pytest.fixture(scope="module")
+def local_run(tmp_path_factory) -> Path:
+    """One uninterrupted smoke run on the process pool, shared by the tests below."""
+    local = tmp_path_factory.mktemp("smoke") / "local"
+    first = _reproduce(local, "--quiet")
+    assert first.returncode == 0, first.stderr[-3000:]
+    assert first.stdout.strip().splitlines()[-1] == str(local / "report" / "index.html")
+    return local
+
+
+@pytest.mark.slow
+def test_smoke_preset_end_to_end_report_manifest_and_cached_rerun(local_run):
+    index = local_run / "report" / "index.html"
+    page = index.read_text()
+    assert "<img" in page and "Section missing" not in page
+    manifest = json.loads((local_run / "manifest.json").read_text())
+    assert manifest["status"] == "complete"
+    assert set(manifest["stages"]) == {"collect", "train", "prediction", "closed_loop", "report"}
+
+    again = _reproduce(local_run, "--json-log")
+    assert again.returncode == 0, again.stderr[-3000:]
+    events = [json.loads(line) for line in again.stdout.splitlines()]
+    finished = next(e for e in events if e["event"] == "run_finished")
+    assert finished["run"] == 0 and finished["cached"] == len(manifest["jobs"])
+    assert events[-1] == {"event": "report", "path": str(index)}
+
+
+@pytest.mark.slow
+def test_smoke_on_ray_is_identical_to_the_process_pool(local_run, tmp_path):
+    on_ray = tmp_path / "ray"
+    ray_run = _reproduce(on_ray, "--executor", "ray", "--quiet")
+    assert ray_run.returncode == 0, ray_run.stderr[-3000:]
+    assert (on_ray / "report" / "index.html").is_file()
+    # Equal keys: same configuration and same source code (guards against code edited mid-test).
+    assert _keys(on_ray) == _keys(local_run)
+    ours, theirs = results_digest(local_run), results_digest(on_ray)
+    for prefix in ("data/", "models/", "prediction/", "closed_loop/"):
+        assert any(k.startswith(prefix) for k in ours), prefix
+    assert ours == theirs
+
+
+def _kill_when_working(out: Path, keys: list[str], extra_s: float) -> None:
+    """Start the real pipeline, SIGKILL it ``extra_s`` after one of these jobs has begun writing, and
+    check that the kill interrupted one of them (its work directory is there, its artifact is not)."""
+    driver = subprocess.Popen(_command(out, "--quiet"), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.time() + 300
+        while not any((out / ".work" / k).is_dir() and any((out / ".work" / k).iterdir()) for k in keys):
+            assert driver.poll() is None, "the pipeline ended before the job to interrupt started"
+            assert time.time() < deadline
+            time.sleep(0.05)
+        time.sleep(extra_s)
+        driver.send_signal(signal.SIGKILL)
+        driver.wait(timeout=60)
+    finally:
+        if driver.poll() is None:
+            driver.kill()
+    assert any((out / ".work" / k).is_dir() and not (out / "artifacts" / k).exists() for k in keys)
+
+
+@pytest.mark.slow
+def test_real_pipeline_killed_in_training_and_in_the_benchmark_resumes_to_the_same_results(local_run, tmp_path):
+    keys = _keys(local_run)
+    out = tmp_path / "killed"
+    _kill_when_working(out, [k for n, k in keys.items() if n.startswith("train/")], extra_s=0.5)
+    assert not (out / "report").exists()
+    _kill_when_working(out, [k for n, k in keys.items() if n.startswith("closed_loop/") and "reactive" not in n],
+                       extra_s=0.0)
+    published = [a for a in (out / "artifacts").iterdir()]
+    assert all((a / "_job.json").is_file() for a in published) and len(published) < len(keys)
+    final = _reproduce(out, "--quiet")
+    assert final.returncode == 0, final.stderr[-3000:]
+    assert _keys(out) == keys
+    assert sorted(a.name for a in (out / "artifacts").iterdir()) == sorted(keys.values())
+    assert results_digest(out) == results_digest(local_run)

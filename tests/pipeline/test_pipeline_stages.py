@@ -1,0 +1,66 @@
+"""The reproduce graph's shape and the adapters' pure helpers."""
+
+from __future__ import annotations
+
+from aquajepa.pipeline.config import load_preset
+from aquajepa.pipeline.graph import JobGraph
+from aquajepa.pipeline.stages import build_jobs, overview_scenarios
+
+
+def test_graph_shape_follows_the_preset():
+    preset = load_preset("smoke", ["train.seeds=[11, 22]", "closed_loop.ensemble.seeds=[11, 22]",
+                                   "closed_loop.seedwise.seeds=[11, 22]", "closed_loop.scenario_shards=2"])
+    graph = JobGraph(build_jobs(preset))
+    jobs = graph.jobs
+    assert sorted(n for n in jobs if n.startswith("train/")) == sorted(
+        f"train/{m}/seed{s}" for m in preset.train.methods for s in (11, 22))
+    # Ensemble: one job per controller and shard with every member seed; seed-wise: one per seed.
+    base = jobs["closed_loop/ensemble/aquajepa_base/shard1of2"]
+    assert set(base.deps.values()) == {"train/aquajepa_base/seed11", "train/aquajepa_base/seed22"}
+    assert base.params["seeds"] == [11, 22] and base.params["shard"] == 1 and base.params["shards"] == 2
+    seedwise = jobs["closed_loop/seedwise/supervised_nodrop/seed22/shard0of2"]
+    assert list(seedwise.deps.values()) == ["train/supervised_nodrop/seed22"]
+    assert jobs["closed_loop/ensemble/reactive/shard0of2"].deps == {}
+    merged = jobs["closed_loop/seedwise"]
+    assert len(merged.deps) == 2 * 2 * 2 and merged.views == {"closed_loop/seedwise.parquet": "seedwise.parquet"}
+    assert set(jobs["report"].deps) == {"prediction", "ensemble", "seedwise"}
+    assert jobs["report"].params["bootstrap_draws"] == preset.report.bootstrap_draws
+    # Training starts before everything that waits for it; the data before all.
+    order = graph.launch_order()
+    assert order[0] == "collect" and all(n.startswith("train/") for n in order[1:7])
+
+
+def test_disabled_parts_leave_the_graph():
+    graph = JobGraph(build_jobs(load_preset("smoke", ["prediction.enabled=false",
+                                                      "closed_loop.seedwise.enabled=false"])))
+    assert not any(n.startswith(("prediction", "closed_loop/seedwise")) for n in graph.jobs)
+    assert set(graph.jobs["report"].deps) == {"ensemble"}
+
+
+def test_overview_scenarios_pick_replicate_zero_in_the_clearest_water():
+    ids = [f"{layout}/j{j}/{regime}/r{r}" for layout in ("open_arc", "north_slalom") for j in ("0.25", "0.10")
+           for regime in ("nominal", "shifted") for r in (1, 0)]
+    assert overview_scenarios(ids) == ["north_slalom/j0.10/nominal/r0", "north_slalom/j0.10/shifted/r0",
+                                       "open_arc/j0.10/nominal/r0", "open_arc/j0.10/shifted/r0"]
+
+
+def test_scenario_shards_change_the_tasks_not_the_results(tmp_path):
+    import sys
+    from pathlib import Path
+
+    import pandas as pd
+
+    from aquajepa.pipeline.commands import run_pipeline
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import pipeline_fake_stages as fake
+
+    tables = {}
+    for shards in (1, 3):
+        preset = load_preset("smoke", [f"closed_loop.scenario_shards={shards}", "closed_loop.replicates=2"])
+        outcome = run_pipeline(preset, tmp_path / f"s{shards}", workers=2, functions=fake.FUNCTIONS)
+        assert outcome.result.ok
+        assert sum(n.startswith("closed_loop/ensemble/aquajepa_base") for n in outcome.graph.jobs) == shards
+        frame = pd.read_parquet(outcome.run_dir / "closed_loop" / "ensemble.parquet").drop(columns="wall_time")
+        tables[shards] = frame.sort_values(["method", "scenario_id"]).reset_index(drop=True)
+    assert len(tables[1]) == 3 * 8 and tables[1].equals(tables[3])
