@@ -210,6 +210,9 @@ def train_method(method: str, seed: int, train_dataset: torch.utils.data.Dataset
     best: dict[str, Any] | None = None
     start_epoch = 0
     state_path = out_dir / STATE_FILE
+    if out_dir.is_dir():
+        for leftover in out_dir.rglob(".*.tmp"):  # torn atomic writes of a killed run
+            leftover.unlink()
     if resume and state_path.is_file():
         state = torch.load(state_path, map_location=device_t, weights_only=False)
         mismatched = {k: (state["run"].get(k), v) for k, v in run_info.items() if state["run"].get(k) != v}
