@@ -22,8 +22,6 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import os
-import tempfile
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -31,6 +29,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from aquajepa.atomic import atomic_write as _atomic_write
 
 STUDIES: dict[str, tuple[str, ...]] = {
     "ensemble": ("reactive", "state_only", "aquajepa_base", "supervised", "recurrent", "aquajepa_robust"),
@@ -390,18 +390,6 @@ def run_episodes(controller, scenarios: Sequence, sensors, on_step: Callable[[],
 
 
 # ------------------------------------------------------------------------------ storage
-def _atomic_write(path: Path, write: Callable[[Path], None]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        write(Path(tmp))
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def controller_fingerprint(spec: ControllerSpec) -> dict[str, Any]:
     """What identifies a controller's results: method, seed and a SHA-256 of each checkpoint's
     config and metrics (they differ between trainings), so a resume never mixes two models."""

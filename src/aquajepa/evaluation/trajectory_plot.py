@@ -8,7 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-from aquajepa.evaluation.closed_loop import SUCCESS_RADIUS, _atomic_write, shard_name
+from aquajepa.atomic import atomic_write as _atomic_write
+from aquajepa.evaluation.closed_loop import SUCCESS_RADIUS, shard_name
 
 
 def scenario_trajectories(results_dir: str | Path, scenario_id: str) -> dict[str, dict[str, np.ndarray]]:

@@ -8,14 +8,13 @@ never leaves a half-written file.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import torch
 
+from aquajepa.atomic import atomic_write
 from aquajepa.models.registry import MethodConfig
 from aquajepa.models.world_model import WorldModel
 
@@ -28,19 +27,6 @@ METRICS_FILE = "metrics.json"
 
 class CheckpointError(ValueError):
     """A checkpoint directory is missing, incomplete, or of another schema version."""
-
-
-def atomic_write(path: Path, write: Callable[[Path], None]) -> None:
-    """Run ``write(tmp_path)`` on a temporary file next to ``path``, then rename it over ``path``."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        write(Path(tmp))
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def atomic_write_json(path: Path, data: Any) -> None:
