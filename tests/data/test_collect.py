@@ -145,3 +145,21 @@ def test_collect_info_validate_cli(tmp_path):
     assert changed.exit_code != 0 and "config hash" in changed.output
     bad = runner.invoke(app, ["collect", "--episodes", "2", "--duration", "0.25", "--out", str(tmp_path / "x")])
     assert bad.exit_code != 0 and "multiple of 0.1" in bad.output
+
+
+def test_collect_takes_sizes_from_a_preset_and_explicit_options_win(tmp_path):
+    runner = CliRunner()
+    out = tmp_path / "p"
+    result = runner.invoke(app, ["collect", "--preset", "smoke", "--episodes", "3", "--duration", "0.5",
+                                 "--workers", "1", "--no-progress", "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    from aquajepa.data.store import EpisodeStore
+    from aquajepa.pipeline.config import load_preset
+
+    smoke = load_preset("smoke").data
+    config = EpisodeStore(out).manifest["config"]
+    assert config["episodes"] == 3 and config["duration"] == 0.5  # explicit options
+    assert list(config["image_size"]) == list(smoke.image_size)  # from the preset
+    unknown = runner.invoke(app, ["collect", "--preset", "nope", "--out", str(tmp_path / "n")])
+    assert unknown.exit_code != 0 and "unknown preset 'nope'" in unknown.output
+    assert not (tmp_path / "n").exists()

@@ -32,11 +32,14 @@ def register(app: typer.Typer) -> None:
     @app.command("collect")
     def collect_command(
         out: Path = typer.Option(..., "--out", help="Store directory (created, or resumed if same settings)."),
-        episodes: int = typer.Option(150, "--episodes", help="Episodes; split 80/10/10 by whole episode."),
+        preset: str | None = typer.Option(None, "--preset", help="Take episodes, duration, image size and seed "
+                                          "from a preset (smoke, quick, paper or a YAML path); explicit options win."),
+        episodes: int | None = typer.Option(None, "--episodes", help="Episodes, split 80/10/10 by whole episode "
+                                            "[default: 150, or the preset's]."),
         workers: int = typer.Option(2, "--workers", help="Parallel simulator processes."),
-        image_size: str = typer.Option("96x128", "--image-size", help="Camera HxW in pixels."),
-        duration: float = typer.Option(30.0, "--duration", help="Seconds per episode (10 Hz ticks)."),
-        seed: int = typer.Option(0, "--seed", help="Base seed of scenarios, policy and splits."),
+        image_size: str | None = typer.Option(None, "--image-size", help="Camera HxW in pixels [default: 96x128]."),
+        duration: float | None = typer.Option(None, "--duration", help="Seconds per episode, 10 Hz ticks [default: 30]."),
+        seed: int | None = typer.Option(None, "--seed", help="Base seed of scenarios, policy and splits [default: 0]."),
         max_attempts: int = typer.Option(3, "--max-attempts", help="Tries per episode before it is failed."),
         progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
     ) -> None:
@@ -44,9 +47,22 @@ def register(app: typer.Typer) -> None:
         from aquajepa.data.collect import CollectConfig, collect
         from aquajepa.data.store import StoreError
 
+        sizes = {"episodes": 150, "duration": 30.0, "image_size": (96, 128), "seed": 0}  # the paper's corpus
+        if preset is not None:
+            from aquajepa.pipeline.config import PresetError, load_preset
+
+            try:
+                data = load_preset(preset).data
+            except PresetError as exc:
+                _fail(str(exc))
+            sizes = {"episodes": data.episodes, "duration": data.duration,
+                     "image_size": tuple(data.image_size), "seed": data.seed}
         try:
-            config = CollectConfig(episodes=episodes, duration=duration, image_size=_parse_size(image_size),
-                                   seed=seed, max_attempts=max_attempts)
+            config = CollectConfig(
+                episodes=sizes["episodes"] if episodes is None else episodes,
+                duration=sizes["duration"] if duration is None else duration,
+                image_size=sizes["image_size"] if image_size is None else _parse_size(image_size),
+                seed=sizes["seed"] if seed is None else seed, max_attempts=max_attempts)
             summary = collect(config, out, workers=workers, progress=progress)
         except (StoreError, ValueError) as exc:
             _fail(str(exc))
