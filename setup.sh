@@ -7,9 +7,11 @@ cd "$(dirname "$0")"
 extras=""
 [[ "${1:-}" == "--dev" ]] && extras="[dev]"
 
-# Headless rendering (OSMesa on CPU); Chromium only for the report's browser test.
+# Headless rendering (OSMesa on CPU); g++ for the fused CPU training kernel; Chromium only for
+# the report's browser test.
 need=()
 dpkg -s libosmesa6 >/dev/null 2>&1 || need+=(libosmesa6)
+command -v g++ >/dev/null 2>&1 || need+=(g++)
 [[ -n "$extras" ]] && ! command -v chromium >/dev/null 2>&1 && need+=(chromium)
 if ((${#need[@]})); then
   SUDO=""; [[ $(id -u) -ne 0 ]] && SUDO="sudo"
@@ -23,3 +25,6 @@ command -v "$PY" >/dev/null 2>&1 || PY=python3
 # AQUAJEPA_TORCH="torch" (or a CUDA wheel spec) before running this script.
 .venv/bin/pip install -q --disable-pip-version-check "${AQUAJEPA_TORCH:-torch==2.13.0}"
 .venv/bin/pip install -q --disable-pip-version-check -e ".${extras}"
+# Build the fused GroupNorm+GELU CPU kernel once (cached per CPU kind under ~/.cache/torch_extensions);
+# without it training falls back to PyTorch's ops and runs slower (see docs/training.md).
+.venv/bin/python -m aquajepa.models.fused || echo "setup.sh: continuing without the fused kernel" >&2

@@ -64,8 +64,11 @@ def build_straightforward(model):
 
 def run_one(height: int, width: int, precision: str, threads: int, steps: int, warmup: int, method: str,
             device: str) -> dict:
+    import contextlib
+
     import torch
 
+    from aquajepa.models import fused
     from aquajepa.models.registry import get
     from aquajepa.models.world_model import EMA_MOMENTUM, WorldModel
     from aquajepa.train.batches import iterate_batches
@@ -95,7 +98,9 @@ def run_one(height: int, width: int, precision: str, threads: int, steps: int, w
     def step(model, optimizer, batches, ema) -> float:
         start = time.perf_counter()
         batch = {k: v.to(dev) for k, v in next(batches).items()}
-        with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=amp):
+        # The straightforward step uses PyTorch's GroupNorm and GELU (NCHW), not the fused kernel.
+        kernels = contextlib.nullcontext() if model is fast else fused.disabled()
+        with kernels, torch.autocast(dev.type, dtype=torch.bfloat16, enabled=amp):
             loss = training_losses(model, batch, generator)["total"]
         optimizer.zero_grad(set_to_none=True)
         loss.backward()

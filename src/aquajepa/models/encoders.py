@@ -7,6 +7,8 @@ from typing import NamedTuple
 import torch
 from torch import nn
 
+from aquajepa.models import fused
+
 LATENT_DIM = 64
 IMAGE_CHANNELS = (32, 64, 96, 128)
 GROUPNORM_GROUPS = 8
@@ -21,10 +23,21 @@ def mlp(in_dim: int, hidden_dim: int, out_dim: int) -> nn.Sequential:
                          nn.Linear(hidden_dim, out_dim))
 
 
+def channels_last(images: torch.Tensor) -> torch.Tensor:
+    """images (B, C, H, W) in channels-last memory order. For C = 1 both orders hold the same bytes;
+    the strides are set explicitly so that convolutions still choose (and return) channels-last."""
+    if images.shape[1] == 1:
+        batch, _, height, width = images.shape
+        return images.contiguous().as_strided(images.shape, (height * width, 1, width, 1))
+    return images.contiguous(memory_format=torch.channels_last)
+
+
 class ConvEncoder(nn.Module):
     """Four stride-2 5x5 conv blocks (32/64/96/128, GroupNorm, GELU), global average pool, linear.
 
-    ``forward(x (B, C, H, W) in [0, 1]) -> (B, out_dim)``.
+    ``forward(x (B, C, H, W) in [0, 1]) -> (B, out_dim)``. On CPU the activations are kept
+    channels-last and each GroupNorm+GELU pair runs as one fused kernel (``models.fused``): the
+    convolutions then need no layout copies. Same parameters and state-dict keys either way.
     """
 
     def __init__(self, in_channels: int, out_dim: int = LATENT_DIM) -> None:
@@ -41,7 +54,13 @@ class ConvEncoder(nn.Module):
         self.proj = nn.Linear(previous, out_dim)
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
-        features = self.blocks(images)
+        if fused.use_fused(images):
+            features = channels_last(images)
+            layers = list(self.blocks)
+            for conv, norm in zip(layers[0::3], layers[1::3], strict=True):
+                features = fused.group_norm_gelu(conv(features), norm)
+        else:
+            features = self.blocks(images)
         return self.proj(features.mean(dim=(2, 3)))
 
 
