@@ -95,17 +95,22 @@ def test_smoke_on_ray_is_identical_to_the_process_pool(local_run, tmp_path):
     assert ours == theirs
 
 
-def _kill_when_working(out: Path, keys: list[str], extra_s: float) -> None:
-    """Start the real pipeline, SIGKILL it ``extra_s`` after one of these jobs has begun writing, and
-    check that the kill interrupted one of them (its work directory is there, its artifact is not)."""
+def _kill_when_working(out: Path, keys: list[str]) -> None:
+    """Start the real pipeline, SIGKILL it as soon as one of these jobs is part-way (its work directory
+    holds files and its artifact is not published), and check that the kill interrupted one of them.
+    Killing at once, not after a fixed sleep, keeps the test independent of how fast the jobs run."""
+
+    def interrupted(k: str) -> bool:
+        work = out / ".work" / k
+        return work.is_dir() and not (out / "artifacts" / k).exists() and any(work.iterdir())
+
     driver = subprocess.Popen(_command(out, "--quiet"), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.time() + 300
-        while not any((out / ".work" / k).is_dir() and any((out / ".work" / k).iterdir()) for k in keys):
+        while not any(interrupted(k) for k in keys):
             assert driver.poll() is None, "the pipeline ended before the job to interrupt started"
             assert time.time() < deadline
-            time.sleep(0.05)
-        time.sleep(extra_s)
+            time.sleep(0.01)
         driver.send_signal(signal.SIGKILL)
         driver.wait(timeout=60)
     finally:
@@ -118,10 +123,9 @@ def _kill_when_working(out: Path, keys: list[str], extra_s: float) -> None:
 def test_real_pipeline_killed_in_training_and_in_the_benchmark_resumes_to_the_same_results(local_run, tmp_path):
     keys = _keys(local_run)
     out = tmp_path / "killed"
-    _kill_when_working(out, [k for n, k in keys.items() if n.startswith("train/")], extra_s=0.5)
+    _kill_when_working(out, [k for n, k in keys.items() if n.startswith("train/")])
     assert not (out / "report").exists()
-    _kill_when_working(out, [k for n, k in keys.items() if n.startswith("closed_loop/") and "reactive" not in n],
-                       extra_s=0.0)
+    _kill_when_working(out, [k for n, k in keys.items() if n.startswith("closed_loop/") and "reactive" not in n])
     published = [a for a in (out / "artifacts").iterdir()]
     assert all((a / "_job.json").is_file() for a in published) and len(published) < len(keys)
     final = _reproduce(out, "--quiet")

@@ -139,7 +139,9 @@ class WindowDataset:
         lengths = [int(self.store.episode_attrs(e)["num_ticks"]) for e in self.episode_ids]
         total = int(np.sum(lengths))
         height, width = self.image_size
-        self._camera = np.empty((total, 3, height, width), np.uint8)
+        # Held (frames, H, W, 3): batches come out channels-last, the layout the CPU encoder runs in,
+        # so the model makes no layout copy of the images (shape stays (B, 3, H, W)).
+        self._camera = np.empty((total, height, width, 3), np.uint8)
         self._sonar = np.empty((total, 1, height, width), np.float32)
         self._profile = np.empty((total, SONAR_PROFILE_BINS), np.float32)
         self._proprio = np.empty((total, PROPRIO_DIM), np.float32)
@@ -152,7 +154,7 @@ class WindowDataset:
             arrays = self.store.read_arrays(
                 eid, ["camera", "sonar", "proprio", "mask", "dvl_valid", "commands", "time"], verify=verify)
             frames = slice(offset, offset + length)
-            self._camera[frames] = camera_to_model_uint8(arrays["camera"], self.image_size).numpy()
+            self._camera[frames] = camera_to_model_uint8(arrays["camera"], self.image_size).numpy().transpose(0, 2, 3, 1)
             self._sonar[frames] = sonar_to_model(arrays["sonar"], self.image_size).numpy()
             self._profile[frames] = sonar_profile(arrays["sonar"])
             self._proprio[frames] = arrays["proprio"]
@@ -191,9 +193,12 @@ class WindowDataset:
         def tensor(array: np.ndarray):
             return torch.from_numpy(np.ascontiguousarray(array))
 
+        def camera(frames: np.ndarray):  # (B, H, W, 3) uint8 -> (B, 3, H, W) float32, channels-last
+            return tensor(camera_uint8_to_unit(self._camera[frames])).permute(0, 3, 1, 2)
+
         return {
-            "camera": tensor(camera_uint8_to_unit(self._camera[now])),
-            "future_camera": tensor(camera_uint8_to_unit(self._camera[future])),
+            "camera": camera(now),
+            "future_camera": camera(future),
             "sonar": tensor(self._sonar[now]),
             "future_sonar": tensor(self._sonar[future]),
             "proprio": tensor(self._proprio[now]),

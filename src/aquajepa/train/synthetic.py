@@ -88,6 +88,8 @@ class SyntheticWindowDataset(torch.utils.data.Dataset):
         proprio[:, dvl] *= dvl_valid[:, None]
         future_proprio[:, dvl] *= future_dvl_valid[:, None]
         both_valid = (dvl_valid * future_dvl_valid)[:, None]
+        # Camera images channels-last, as WindowDataset delivers them (the CPU encoder's layout).
+        camera, future_camera = (t.contiguous(memory_format=torch.channels_last) for t in (camera, future_camera))
         self.tensors = {
             "camera": camera, "future_camera": future_camera, "sonar": sonar, "future_sonar": future_sonar,
             "proprio": proprio, "future_proprio": future_proprio,

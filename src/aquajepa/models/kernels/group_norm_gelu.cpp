@@ -74,7 +74,26 @@ inline NormalCdf normal_cdf(float y) {
   return {0.5f * (1.0f + erf), e};
 }
 
-inline float gelu(float y) { return y * normal_cdf(y).cdf; }
+// GELU forward: erf as a rational function on [-4, 4] (the float erf of Eigen and XLA; |error| <=
+// 5e-7 in float32), which needs no exp and is the cheaper of the two for the forward pass.
+inline float gelu(float y) {
+  float u = y * kInvSqrt2;
+  u = u > 4.0f ? 4.0f : (u < -4.0f ? -4.0f : u);
+  const float u2 = u * u;
+  float p = -2.72614225801306e-10f;
+  p = p * u2 + 2.77068142495902e-08f;
+  p = p * u2 - 2.10102402082508e-06f;
+  p = p * u2 - 5.69250639462346e-05f;
+  p = p * u2 - 7.34990630326855e-04f;
+  p = p * u2 - 2.95459980854025e-03f;
+  p = p * u2 - 1.60960333262415e-02f;
+  float q = -1.45660718464996e-05f;
+  q = q * u2 - 2.13374055278905e-04f;
+  q = q * u2 - 1.68282697438203e-03f;
+  q = q * u2 - 7.37332916720468e-03f;
+  q = q * u2 - 1.42647390514189e-02f;
+  return 0.5f * y * (1.0f + u * p / q);
+}
 
 inline float gelu_derivative(float y) {
   const NormalCdf phi = normal_cdf(y);
@@ -106,41 +125,58 @@ struct ChannelBuffer<0> {
   float* data() { return values.data(); }
 };
 
-// Two-pass statistics of one sample (HW x C), per group of C / groups consecutive channels:
-// per-channel mean and rstd of the channel's group, plus the per-group values for backward.
+// One-pass statistics of one sample (HW x C), per group of C / groups consecutive channels: sums of
+// x - k_c and (x - k_c)^2 with the shift k_c = the sample's first value of channel c (so the squares
+// do not cancel catastrophically), combined per group in double. Writes the per-channel mean and rstd
+// of the channel's group, and the per-group values for backward.
 template <typename T, int kC>
 void sample_stats(const T* x, int64_t hw, int64_t channels_arg, int64_t groups, double eps, float* mean_c,
                   float* rstd_c, float* mean_out, float* rstd_out) {
   const int64_t channels = kC > 0 ? kC : channels_arg;
   const int64_t per_group = channels / groups;
   const double count = static_cast<double>(hw * per_group);
-  ChannelBuffer<kC> sums(channels);
-  float* acc = sums.data();
-  for (int64_t n = 0; n < hw; ++n) {
-    const T* row = x + n * channels;
+  ChannelBuffer<kC> shift_buf(channels), block_sum_buf(channels), block_square_buf(channels);
+  float* shift = shift_buf.data();
+  float* block_sum = block_sum_buf.data();
+  float* block_square = block_square_buf.data();
+  std::vector<double> sum(channels, 0.0), square(channels, 0.0);
+  for (int64_t c = 0; c < channels; ++c) shift[c] = widen(x[c]);
+  // float32 sums over blocks of rows, added up in double: the rounding error stays that of a block.
+  constexpr int64_t kBlock = 64;
+  for (int64_t start = 0; start < hw; start += kBlock) {
+    const int64_t stop = start + kBlock < hw ? start + kBlock : hw;
+    for (int64_t c = 0; c < channels; ++c) block_sum[c] = block_square[c] = 0.0f;
+    for (int64_t n = start; n < stop; ++n) {
+      const T* row = x + n * channels;
 #pragma omp simd
-    for (int64_t c = 0; c < channels; ++c) acc[c] += widen(row[c]);
-  }
-  for (int64_t g = 0; g < groups; ++g) {
-    double sum = 0.0;
-    for (int64_t c = g * per_group; c < (g + 1) * per_group; ++c) sum += acc[c];
-    for (int64_t c = g * per_group; c < (g + 1) * per_group; ++c) mean_c[c] = static_cast<float>(sum / count);
-  }
-  for (int64_t c = 0; c < channels; ++c) acc[c] = 0.0f;
-  for (int64_t n = 0; n < hw; ++n) {
-    const T* row = x + n * channels;
-#pragma omp simd
+      for (int64_t c = 0; c < channels; ++c) {
+        const float centred = widen(row[c]) - shift[c];
+        block_sum[c] += centred;
+        block_square[c] += centred * centred;
+      }
+    }
     for (int64_t c = 0; c < channels; ++c) {
-      const float centred = widen(row[c]) - mean_c[c];
-      acc[c] += centred * centred;
+      sum[c] += block_sum[c];
+      square[c] += block_square[c];
     }
   }
   for (int64_t g = 0; g < groups; ++g) {
-    double sum = 0.0;
-    for (int64_t c = g * per_group; c < (g + 1) * per_group; ++c) sum += acc[c];
-    const float rstd = static_cast<float>(1.0 / std::sqrt(sum / count + eps));
-    for (int64_t c = g * per_group; c < (g + 1) * per_group; ++c) rstd_c[c] = rstd;
-    mean_out[g] = mean_c[g * per_group];
+    const int64_t first = g * per_group, last = (g + 1) * per_group;
+    double total = 0.0;
+    for (int64_t c = first; c < last; ++c) total += sum[c] + static_cast<double>(hw) * shift[c];
+    const double mean = total / count;
+    double squares = 0.0;  // sum over the group of (x - mean)^2, channel by channel
+    for (int64_t c = first; c < last; ++c) {
+      const double offset = static_cast<double>(shift[c]) - mean;
+      squares += square[c] + 2.0 * offset * sum[c] + static_cast<double>(hw) * offset * offset;
+    }
+    const double variance = squares > 0.0 ? squares / count : 0.0;
+    const float rstd = static_cast<float>(1.0 / std::sqrt(variance + eps));
+    for (int64_t c = first; c < last; ++c) {
+      mean_c[c] = static_cast<float>(mean);
+      rstd_c[c] = rstd;
+    }
+    mean_out[g] = static_cast<float>(mean);
     rstd_out[g] = rstd;
   }
 }
