@@ -7,19 +7,21 @@ cd "$(dirname "$0")"
 extras=""
 [[ "${1:-}" == "--dev" ]] && extras="[dev]"
 
-# Headless rendering (OSMesa on CPU); g++ for the fused CPU training kernel; Chromium only for
-# the report's browser test.
+PY=${PYTHON:-python3.11}
+command -v "$PY" >/dev/null 2>&1 || PY=python3
+
+# Headless rendering (OSMesa on CPU); g++ and the Python headers for the fused CPU training kernel;
+# Chromium only for the report's browser test.
 need=()
 dpkg -s libosmesa6 >/dev/null 2>&1 || need+=(libosmesa6)
 command -v g++ >/dev/null 2>&1 || need+=(g++)
+[[ -f "$("$PY" -c 'import sysconfig; print(sysconfig.get_paths()["include"])')/Python.h" ]] || need+=(python3-dev)
 [[ -n "$extras" ]] && ! command -v chromium >/dev/null 2>&1 && need+=(chromium)
 if ((${#need[@]})); then
   SUDO=""; [[ $(id -u) -ne 0 ]] && SUDO="sudo"
   $SUDO apt-get update -qq && $SUDO DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${need[@]}" >/dev/null
 fi
 
-PY=${PYTHON:-python3.11}
-command -v "$PY" >/dev/null 2>&1 || PY=python3
 [[ -x .venv/bin/python ]] || "$PY" -m venv .venv
 # CPU torch pinned first: an unpinned torch pulls a multi-GB CUDA build. GPU users: set
 # AQUAJEPA_TORCH="torch" (or a CUDA wheel spec) before running this script.
