@@ -1,11 +1,12 @@
 """Training throughput (samples/s) at batch 64 and peak memory, per image size and precision.
 
 Each (size, precision) runs in a fresh subprocess. Inside it, the project's training step
-(``aquajepa.train.trainer``: fused AdamW, one foreach EMA op, batches gathered with
-``get_batch``, float32 GRU outside autocast, bias-free convolutions before GroupNorm) and a
-straightforward step (AdamW's default per-tensor loop on CPU, a per-tensor EMA loop, DataLoader
-collation of single items, conv biases, the GRU left under autocast; same loss with the three
-action branches sharing one encoder pass) alternate step by step, so that the ratio is robust
+(``aquajepa.train.trainer``: channels-last encoders with the fused GroupNorm+GELU CPU kernel,
+fused AdamW, one foreach EMA op, channels-last batches gathered with ``get_batch``, float32 GRU
+outside autocast, bias-free convolutions before GroupNorm) and a straightforward step (PyTorch's
+NCHW GroupNorm and GELU, AdamW's default per-tensor loop on CPU, a per-tensor EMA loop,
+DataLoader collation of single items, conv biases, the GRU left under autocast; same loss with
+the three action branches sharing one encoder pass) alternate step by step, so that the ratio is robust
 to other load on a shared machine (``--threads 1`` is the most robust there). Reported: median step time over the timed steps, samples/s, the ratio,
 and the peak RSS of the subprocess measured before the straightforward model is built.
 
@@ -162,9 +163,10 @@ def main() -> None:
         return
     print(f"method {args.method}, batch 64, {args.threads} thread(s), {args.steps} timed steps each, medians; "
           f"load average at start {_load_average()}")
-    print("  optimized = project step: fused AdamW, foreach EMA, get_batch gathering, bias-free convs, fp32 GRU")
-    print("  plain     = straightforward step in the same process: per-tensor AdamW and EMA loops, DataLoader "
-          "collation, conv biases, GRU under autocast")
+    print("  optimized = project step: channels-last encoders + fused GroupNorm+GELU kernel, fused AdamW, "
+          "foreach EMA, get_batch gathering, bias-free convs, fp32 GRU")
+    print("  plain     = straightforward step in the same process: PyTorch NCHW GroupNorm/GELU, per-tensor AdamW "
+          "and EMA loops, DataLoader collation, conv biases, GRU under autocast")
     print(f"{'size':>7} {'prec':>5} {'step ms':>8} {'samples/s':>10} {'plain/s':>8} {'x plain':>8} "
           f"{'x issue':>8} {'peak RSS MiB':>13} {'load':>5}")
     for size in args.sizes.split(","):
