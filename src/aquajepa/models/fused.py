@@ -15,6 +15,7 @@ import contextlib
 import hashlib
 import os
 import platform
+import sys
 import warnings
 from collections.abc import Iterator
 from pathlib import Path
@@ -75,6 +76,19 @@ def _put_ninja_on_path() -> None:
         os.environ["PATH"] = bin_dir + os.pathsep + os.environ.get("PATH", "")
 
 
+def _announce_build(name: str) -> None:
+    """Say so on stderr when the kernel is about to be compiled (a ~30 s pause otherwise unexplained)."""
+    try:
+        from torch.utils.cpp_extension import _get_build_directory
+
+        if (Path(_get_build_directory(name, verbose=False)) / f"{name}.so").is_file():
+            return
+    except Exception:  # noqa: BLE001  (a private helper: if it changes, just build quietly)
+        return
+    print("aquajepa: building the fused GroupNorm+GELU CPU kernel (once per CPU kind, ~30 s)", file=sys.stderr,
+          flush=True)
+
+
 def load(verbose: bool = False) -> ModuleType | None:
     """The compiled kernel module, building it on first call; None when disabled or unbuildable."""
     global _extension, _load_error, _loaded
@@ -89,6 +103,7 @@ def load(verbose: bool = False) -> ModuleType | None:
         _put_ninja_on_path()
         source_hash = hashlib.sha256(_SOURCE.read_bytes() + " ".join(_CFLAGS).encode()).hexdigest()[:8]
         name = f"aquajepa_gn_gelu_{source_hash}_{_cpu_fingerprint()}"
+        _announce_build(name)
         _extension = load_extension(name=name, sources=[str(_SOURCE)], verbose=verbose, extra_cflags=_CFLAGS)
     except Exception as error:  # noqa: BLE001  (any build failure means: fall back, and say why)
         _load_error = f"{type(error).__name__}: {str(error).strip().splitlines()[-1] if str(error).strip() else ''}"
