@@ -23,3 +23,21 @@ def atomic_write(path: Path, write: Callable[[Path], None]) -> None:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+# Temporary names a killed write can leave behind: this module's ``.<name>.<random>.tmp``, and
+# ``.tmp<6 random>`` from safetensors, which writes through its own temporary file and renames it.
+TORN_PATTERNS = (".*.tmp", ".tmp??????")
+
+
+def remove_torn_temporaries(directory: Path) -> list[Path]:
+    """Delete the torn temporary files (``TORN_PATTERNS``) below ``directory`` recursively; return them.
+
+    A temporary still there is a write that a kill interrupted; callers sweep a directory that
+    only they write (a job's work directory, a training run being resumed).
+    """
+    found = {p for pattern in TORN_PATTERNS for p in Path(directory).rglob(pattern)}
+    removed = sorted(p for p in found if p.is_file() and not p.is_symlink())
+    for path in removed:
+        path.unlink()
+    return removed

@@ -128,11 +128,14 @@ def test_work_directory_is_wiped_unless_the_job_can_resume(tmp_path):
         (leftover.parent / "last").mkdir()
         torn_state = leftover.parent / "last" / ".state.pt.x9.tmp"  # a stage's own torn atomic write
         torn_state.write_text("half")
+        torn_weights = leftover.parent / ".tmpoANoru"  # safetensors' own temporary, killed mid-save
+        torn_weights.write_text("half")
         execute_job(job_spec(graph, "j", run))
         published = artifact_dir(run, key) / "leftover.txt"
         assert published.exists() == resumable
         assert not (artifact_dir(run, key) / torn_record.name).exists()
         assert not (artifact_dir(run, key) / "last" / torn_state.name).exists()
+        assert not (artifact_dir(run, key) / torn_weights.name).exists()
     # A second execution of a published job (a duplicate, e.g. a retried Ray task) changes nothing.
     again = execute_job(job_spec(graph, "j", run))
     assert again["duplicate"] is True and again["key"] == key

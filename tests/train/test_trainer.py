@@ -64,7 +64,12 @@ def test_same_seed_same_weights_and_resume_equals_uninterrupted(train_set, val_s
     a = train_method("aquajepa_robust", 7, small, val_set, tmp_path / "a", epochs=2, **kwargs)
     b = train_method("aquajepa_robust", 7, small, val_set, tmp_path / "b", epochs=2, **kwargs)
     c = train_method("aquajepa_robust", 7, small, val_set, tmp_path / "c", epochs=1, **kwargs)
+    # Writes a kill interrupted: ours (.<name>.<random>.tmp) and safetensors' own (.tmp<random>).
+    torn = [c / "last" / ".state.pt.k1ll3d.tmp", c / ".tmpoANoru"]
+    for path in torn:
+        path.write_text("half")
     c = train_method("aquajepa_robust", 7, small, val_set, tmp_path / "c", epochs=2, **kwargs)  # resumes
+    assert not any(path.exists() for path in torn)
     d = train_method("aquajepa_robust", 8, small, val_set, tmp_path / "d", epochs=2, **kwargs)
     state_a = torch.load(a / "last" / "state.pt", weights_only=False)["model"]
     for other in (b, c):

@@ -33,6 +33,8 @@ from collections.abc import Callable, Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
+from aquajepa.atomic import remove_torn_temporaries
+
 GRAPH_SCHEMA = 1  # bump to invalidate every artifact key when the artifact layout changes
 RECORD_NAME = "_job.json"
 ARTIFACTS = "artifacts"
@@ -294,20 +296,6 @@ def redirect_output(log_path: Path) -> Iterator[None]:
             os.dup2(saved[1], 2)
             os.close(saved[0])
             os.close(saved[1])
-
-
-def remove_torn_temporaries(directory: Path) -> list[Path]:
-    """Delete ``.*.tmp`` files below ``directory`` (recursively) and return them.
-
-    The project's atomic writes go to a hidden ``.<name>.<random>.tmp`` beside the target and are
-    renamed into place; one still there is a write that a kill interrupted. A job's work directory
-    is used by one attempt at a time (the per-key lock), so such files are garbage both before an
-    attempt resumes and once the stage function has returned.
-    """
-    removed = sorted(p for p in Path(directory).rglob(".*.tmp") if p.is_file() and not p.is_symlink())
-    for path in removed:
-        path.unlink()
-    return removed
 
 
 def resolve_function(dotted: str) -> Callable[[TaskContext], Any]:

@@ -16,6 +16,7 @@ from typing import Any
 
 import torch
 
+from aquajepa.atomic import remove_torn_temporaries
 from aquajepa.models import registry
 from aquajepa.models.registry import DEFAULT_SEEDS  # noqa: F401  (re-exported for the pipeline)
 from aquajepa.models.world_model import WorldModel
@@ -211,8 +212,7 @@ def train_method(method: str, seed: int, train_dataset: torch.utils.data.Dataset
     start_epoch = 0
     state_path = out_dir / STATE_FILE
     if out_dir.is_dir():
-        for leftover in out_dir.rglob(".*.tmp"):  # torn atomic writes of a killed run
-            leftover.unlink()
+        remove_torn_temporaries(out_dir)  # torn writes of a killed run
     if resume and state_path.is_file():
         state = torch.load(state_path, map_location=device_t, weights_only=False)
         mismatched = {k: (state["run"].get(k), v) for k, v in run_info.items() if state["run"].get(k) != v}
