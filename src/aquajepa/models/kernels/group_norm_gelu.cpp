@@ -7,8 +7,8 @@
 //
 // Layout: x is (B, HW, C) contiguous (a channels-last (B, C, H, W) tensor permuted to (B, H, W, C)).
 // Each sample is processed by one thread with a fixed summation order, so results are bitwise
-// identical for any number of threads. Statistics and arithmetic are float32; bf16 inputs are
-// widened on load and rounded to nearest-even on store. The loops are written branch-free over
+// identical for any number of threads. Arithmetic is float32 (group statistics are combined in
+// double); bf16 inputs are widened on load and rounded to nearest-even on store. The loops are written branch-free over
 // the contiguous channel axis so that the compiler vectorizes them (-O3 -march=native).
 
 #include <torch/extension.h>
