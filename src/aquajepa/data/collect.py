@@ -270,17 +270,9 @@ class _progress:
     def __enter__(self) -> Callable[[dict[str, Any]], None]:
         if not self.enabled:
             return lambda result: None
-        from rich.progress import (
-            BarColumn,
-            MofNCompleteColumn,
-            Progress,
-            TextColumn,
-            TimeElapsedColumn,
-            TimeRemainingColumn,
-        )
+        from aquajepa.progress import count_bar
 
-        self._bar = Progress(TextColumn("[bold]collect"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                             TimeRemainingColumn(), TextColumn("{task.fields[status]}"))
+        self._bar = count_bar("[bold]collect", "{task.fields[status]}")
         self._bar.__enter__()
         task = self._bar.add_task("episodes", total=self.total, completed=self.done, status="")
 

@@ -692,17 +692,9 @@ class _NoProgress:
 def _progress(enabled: bool):
     if not enabled:
         return _NoProgress()
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeElapsedColumn,
-        TimeRemainingColumn,
-    )
+    from aquajepa.progress import count_bar
 
-    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                    TimeRemainingColumn())
+    return count_bar("{task.description}")
 
 
 def study_size(study: str, replicates: int = 5, seeds: Sequence[int] = TRAINING_SEEDS) -> int:

@@ -20,6 +20,7 @@ from aquajepa.atomic import remove_torn_temporaries
 from aquajepa.models import registry
 from aquajepa.models.registry import DEFAULT_SEEDS  # noqa: F401  (re-exported for the pipeline)
 from aquajepa.models.world_model import WorldModel
+from aquajepa.progress import count_bar
 from aquajepa.train.batches import iterate_batches, num_batches
 from aquajepa.train.checkpoint import (
     METRICS_FILE,
@@ -132,21 +133,6 @@ def _to_device(batch: Mapping[str, torch.Tensor], device: torch.device) -> dict[
     return {k: v.to(device, non_blocking=True) for k, v in batch.items()}
 
 
-def _progress(enabled: bool):
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeElapsedColumn,
-        TimeRemainingColumn,
-    )
-
-    return Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-                    TextColumn("loss {task.fields[loss]}"), TimeElapsedColumn(), TimeRemainingColumn(),
-                    disable=not enabled, transient=False)
-
-
 def train_epoch(model: WorldModel, optimizer: torch.optim.Optimizer, loader: Iterable,
                 device: torch.device, amp: bool, generator: torch.Generator,
                 on_step=None, context: str = "") -> dict[str, float]:
@@ -230,7 +216,7 @@ def train_method(method: str, seed: int, train_dataset: torch.utils.data.Dataset
 
     drop_last = len(train_dataset) > recipe.batch_size  # type: ignore[arg-type]
     steps_per_epoch = num_batches(len(train_dataset), recipe.batch_size, drop_last)  # type: ignore[arg-type]
-    with _progress(progress) as bar:
+    with count_bar("[bold]{task.description}", "loss {task.fields[loss]}", enabled=progress) as bar:
         for epoch in range(start_epoch, recipe.epochs):
             # Batches are gathered in this thread: a reader thread next to torch's two OpenMP
             # workers oversubscribes a 2-core machine and was 4x slower when measured.
