@@ -18,8 +18,10 @@ command -v g++ >/dev/null 2>&1 || need+=(g++)
 [[ -f "$("$PY" -c 'import sysconfig; print(sysconfig.get_paths()["include"])')/Python.h" ]] || need+=(python3-dev)
 [[ -n "$extras" ]] && ! command -v chromium >/dev/null 2>&1 && need+=(chromium)
 if ((${#need[@]})); then
-  SUDO=""; [[ $(id -u) -ne 0 ]] && SUDO="sudo"
-  $SUDO apt-get update -qq && $SUDO DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${need[@]}" >/dev/null
+  # As root run apt-get directly (most containers have no sudo); otherwise through sudo. `env` carries
+  # DEBIAN_FRONTEND past sudo, which drops the caller's environment.
+  as_root=(env DEBIAN_FRONTEND=noninteractive); [[ $(id -u) -ne 0 ]] && as_root=(sudo "${as_root[@]}")
+  "${as_root[@]}" apt-get update -qq && "${as_root[@]}" apt-get install -y -qq "${need[@]}" >/dev/null
 fi
 
 [[ -x .venv/bin/python ]] || "$PY" -m venv .venv
