@@ -32,11 +32,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from aquajepa.evaluation import closed_loop
-from aquajepa.evaluation.closed_loop import STUDIES, TRAINING_SEEDS, parse_image_size, run_study
+from aquajepa.benchmark.runner import run_study
+from aquajepa.benchmark.studies import STUDIES
+from aquajepa.control import rollout
+from aquajepa.facts import TRAINING_SEEDS
 from aquajepa.models import world_model
 from aquajepa.models.registry import get
 from aquajepa.models.world_model import WorldModel
+from aquajepa.parsing import parse_image_size
 from aquajepa.sim import factorial_scenarios
 from aquajepa.sim.scenarios import EVALUATION_DURATION
 from aquajepa.train.checkpoint import save_checkpoint
@@ -62,13 +65,13 @@ def legacy_action_summary(gru, candidates):
 @contextlib.contextmanager
 def previous_configuration():
     """Patch this (serial) process back to the runner's previous inference and rendering."""
-    saved = world_model.candidate_action_summary, closed_loop.PlannerController.needs_images
+    saved = world_model.candidate_action_summary, rollout.PlannerController.needs_images
     world_model.candidate_action_summary = legacy_action_summary
-    closed_loop.PlannerController.needs_images = True
+    rollout.PlannerController.needs_images = True
     try:
         yield
     finally:
-        world_model.candidate_action_summary, closed_loop.PlannerController.needs_images = saved
+        world_model.candidate_action_summary, rollout.PlannerController.needs_images = saved
 
 
 def cpu_seconds() -> float:

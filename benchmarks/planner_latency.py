@@ -28,6 +28,7 @@ from aquajepa.control.planner import (
     predicted_final_velocity,
     select_first_command,
 )
+from aquajepa.facts import TRAINING_SEEDS
 from aquajepa.models.registry import get
 from aquajepa.models.world_model import WorldModel, candidate_action_summary
 
@@ -116,7 +117,7 @@ def main() -> None:
     h, w = (int(v) for v in args.image_size.split("x"))
     basis = PrimitiveBasis.from_allocation()
     models = []
-    for seed in (11, 22, 33):
+    for seed in TRAINING_SEEDS:
         torch.manual_seed(seed)
         models.append(WorldModel(get("aquajepa_base"), (h, w), torch.zeros(15), torch.ones(15), seed=seed).eval())
     print(f"threads={args.threads} image={h}x{w} candidates={NUM_CANDIDATES} members=3 horizon=5")

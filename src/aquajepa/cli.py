@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import typer
 
-from aquajepa.control import commands as control_commands
+from aquajepa.benchmark import commands as benchmark_commands
 from aquajepa.data import commands as data_commands
 from aquajepa.evaluation import commands as evaluation_commands
 from aquajepa.models import commands as models_commands
 from aquajepa.pipeline import commands as pipeline_commands
+from aquajepa.pipeline.config import preset_data
 from aquajepa.sim import commands as sim_commands
 from aquajepa.train import commands as train_commands
 
@@ -17,8 +18,9 @@ app = typer.Typer(no_args_is_help=True, add_completion=False,
                        "plan in closed loop and report the paper's tables. Start with `aquajepa reproduce "
                        "--preset quick --out runs/quick`.")
 
-for stage in (sim_commands, data_commands, models_commands, train_commands, control_commands,
-              evaluation_commands, pipeline_commands):
+sim_commands.register(app)
+data_commands.register(app, preset_data=preset_data)  # presets are the pipeline's; the data stage gets a reader
+for stage in (models_commands, train_commands, benchmark_commands, evaluation_commands, pipeline_commands):
     stage.register(app)
 
 

@@ -16,8 +16,8 @@ from aquajepa.data.exploration import (
     SafetyState,
     recovery_wrench,
     segment_profile,
-    yaw_from_quaternion,
 )
+from aquajepa.sim.frames import yaw_from_quaternion
 
 
 def _safe_state(**changes):

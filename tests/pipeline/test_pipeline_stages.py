@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from aquajepa.pipeline.config import load_preset
 from aquajepa.pipeline.graph import JobGraph
-from aquajepa.pipeline.stages import build_jobs, overview_scenarios
+from aquajepa.pipeline.stages import build_jobs
 
 
 def test_graph_shape_follows_the_preset():
@@ -35,13 +35,6 @@ def test_disabled_parts_leave_the_graph():
                                                       "closed_loop.seedwise.enabled=false"])))
     assert not any(n.startswith(("prediction", "closed_loop/seedwise")) for n in graph.jobs)
     assert set(graph.jobs["report"].deps) == {"ensemble"}
-
-
-def test_overview_scenarios_pick_replicate_zero_in_the_clearest_water():
-    ids = [f"{layout}/j{j}/{regime}/r{r}" for layout in ("open_arc", "north_slalom") for j in ("0.25", "0.10")
-           for regime in ("nominal", "shifted") for r in (1, 0)]
-    assert overview_scenarios(ids) == ["north_slalom/j0.10/nominal/r0", "north_slalom/j0.10/shifted/r0",
-                                       "open_arc/j0.10/nominal/r0", "open_arc/j0.10/shifted/r0"]
 
 
 def test_scenario_shards_change_the_tasks_not_the_results(tmp_path):

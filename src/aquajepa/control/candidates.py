@@ -24,12 +24,12 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-HORIZON = 5
+from aquajepa.facts import ACTION_DIM, HORIZON
+
 NOMINAL_AMPLITUDE = 0.30
 AMPLITUDE_SCALES = (0.60, 0.85, 1.00, 1.15)
 AMPLITUDES = tuple(NOMINAL_AMPLITUDE * s for s in AMPLITUDE_SCALES)
 COMMAND_LIMIT = 0.45
-NUM_THRUSTERS = 8
 
 # Body wrench axes in the order of ``allocation_matrix`` rows.
 WRENCH_AXES = ("surge", "sway", "heave", "roll", "pitch", "yaw")
@@ -95,7 +95,7 @@ class PrimitiveBasis:
         if wrench_to_command is None:
             from aquajepa.sim.vehicle import wrench_to_command
         raw = np.asarray(wrench_to_command(np.eye(6)), dtype=np.float64)
-        if raw.shape != (6, NUM_THRUSTERS):
+        if raw.shape != (6, ACTION_DIM):
             raise ValueError(f"wrench_to_command must map (6, 6) to (6, 8), got {raw.shape}")
         return cls(torch.as_tensor(_peak_normalize(raw), dtype=torch.float32))
 
@@ -141,7 +141,7 @@ def build_candidates(basis: PrimitiveBasis, goal_body: torch.Tensor, previous_co
         # (B, 8) x (K,) -> (B, 1, K, 8)
         return (profile[None, :, None] * pattern[:, None, :])[:, None]
 
-    neutral = torch.zeros(batch, 1, horizon, NUM_THRUSTERS)
+    neutral = torch.zeros(batch, 1, horizon, ACTION_DIM)
     previous = sequence(previous_command.to(torch.float32), hold)
     brake_dir = -velocity_body.to(torch.float32)
     brake_dir = torch.where(torch.linalg.vector_norm(brake_dir, dim=-1, keepdim=True) > BRAKE_MIN_SPEED,
@@ -150,7 +150,7 @@ def build_candidates(basis: PrimitiveBasis, goal_body: torch.Tensor, previous_co
 
     # Axis primitives: (4 axes x 2 signs x 4 amps, 8), identical for every environment.
     signed = torch.stack([s * basis.axis(a) for a in PRIMITIVE_AXES for s in (1.0, -1.0)])
-    axis_cmds = (signed[:, None, :] * amps[None, :, None]).reshape(-1, NUM_THRUSTERS)
+    axis_cmds = (signed[:, None, :] * amps[None, :, None]).reshape(-1, ACTION_DIM)
     axis_seq = (hold[None, :, None] * axis_cmds[:, None, :]).expand(batch, -1, -1, -1)
 
     # Goal-aligned mixtures: translation toward the goal, optionally plus a turn to face it.

@@ -22,14 +22,12 @@ from typing import Protocol, runtime_checkable
 
 import torch
 
-from aquajepa.control.candidates import HORIZON, PrimitiveBasis, build_candidates
+from aquajepa.control.candidates import PrimitiveBasis, build_candidates
 from aquajepa.control.residual import RESIDUAL_ALPHA, RESIDUAL_CLIP, update_residual
+from aquajepa.facts import CONTROL_DT, HORIZON, SONAR_PROFILE_BINS
 
-CONTROL_DT = 0.1  # s per command; mirrors aquajepa.sim.CONTROL_DT (10 Hz)
-REPLAN_EVERY = 5  # env steps between replans: 2 Hz
 VELOCITY_CAP = 0.40  # m/s, on the norm of v*
-PROFILE_BINS = 32
-NEAR_BINS = -(-PROFILE_BINS // 3)  # nearest third of 32 bins, rounded up: 11
+NEAR_BINS = -(-SONAR_PROFILE_BINS // 3)  # nearest third of 32 bins, rounded up: 11
 
 
 @dataclass(frozen=True)
@@ -72,6 +70,11 @@ class EnsemblePredictor:
             raise ValueError(f"ensemble members have different image sizes: {sorted(sizes)}")
         self.models = list(models)
         self.image_size: tuple[int, int] | None = sizes.pop()
+
+    @property
+    def needs_images(self) -> bool:
+        """Whether any member reads camera or sonar (a state-only ensemble does not)."""
+        return any(m.config.use_camera or m.config.use_sonar for m in self.models)
 
     def __call__(self, inputs: dict[str, torch.Tensor], candidates: torch.Tensor,
                  dt: torch.Tensor) -> dict[str, torch.Tensor]:

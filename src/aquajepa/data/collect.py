@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from aquajepa.data.exploration import ExplorationConfig, ExplorationPolicy, SafetyState, yaw_from_quaternion
+from aquajepa.data.exploration import ExplorationConfig, ExplorationPolicy, SafetyState
 from aquajepa.data.schema import (
     CONTROL_DT,
     PRIVILEGED_FIELDS,
@@ -30,6 +30,7 @@ from aquajepa.data.schema import (
     episode_attrs_to_json,
 )
 from aquajepa.data.store import EpisodeStore, assign_splits
+from aquajepa.sim.frames import yaw_from_quaternion
 
 TRAINING_MAX_CURRENT = 0.12  # m/s; the 0.18 m/s evaluation current stays out of training data
 

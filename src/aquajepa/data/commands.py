@@ -6,17 +6,24 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Callable, Mapping
 from pathlib import Path
+from typing import Any
 
 import typer
+
+from aquajepa.parsing import parse_image_size
+
+# preset name or path -> its data section ({"episodes", "duration", "image_size", "seed"}); raises
+# ValueError naming the file and key. Presets are the pipeline's: the top-level CLI passes one in.
+PresetDataReader = Callable[[str], Mapping[str, Any]]
 
 
 def _parse_size(text: str) -> tuple[int, int]:
     try:
-        height, width = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise typer.BadParameter(f"expected HxW such as 96x128, got {text!r}") from None
-    return height, width
+        return parse_image_size(text)
+    except ValueError as error:
+        raise typer.BadParameter(str(error)) from None
 
 
 def _fail(message: str, code: int = 1) -> None:
@@ -24,8 +31,9 @@ def _fail(message: str, code: int = 1) -> None:
     raise typer.Exit(code)
 
 
-def register(app: typer.Typer) -> None:
-    """Add this stage's sub-commands to ``app``."""
+def register(app: typer.Typer, preset_data: PresetDataReader | None = None) -> None:
+    """Add this stage's sub-commands to ``app``; ``preset_data`` serves ``collect --preset`` (without
+    it the option is refused)."""
     data_app = typer.Typer(no_args_is_help=True, help="Inspect, validate and import episode datasets.")
     app.add_typer(data_app, name="data")
 
@@ -49,14 +57,12 @@ def register(app: typer.Typer) -> None:
 
         sizes = {"episodes": 150, "duration": 30.0, "image_size": (96, 128), "seed": 0}  # the paper's corpus
         if preset is not None:
-            from aquajepa.pipeline.config import PresetError, load_preset
-
+            if preset_data is None:
+                _fail("--preset: presets are not available to this command", code=2)
             try:
-                data = load_preset(preset).data
-            except PresetError as exc:
+                sizes = dict(preset_data(preset))
+            except ValueError as exc:
                 _fail(str(exc))
-            sizes = {"episodes": data.episodes, "duration": data.duration,
-                     "image_size": tuple(data.image_size), "seed": data.seed}
         try:
             config = CollectConfig(
                 episodes=sizes["episodes"] if episodes is None else episodes,

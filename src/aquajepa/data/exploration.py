@@ -58,12 +58,6 @@ class SafetyState:
     home: np.ndarray               # (3,) start position
 
 
-def yaw_from_quaternion(q_wxyz: Sequence[float]) -> float:
-    """Heading (rad, CCW from +x) of a body->world quaternion w, x, y, z."""
-    w, x, y, z = (float(v) for v in q_wxyz)
-    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-
-
 def segment_profile(profile: str, steps: int, rng: np.random.Generator) -> np.ndarray:
     """Per-step gain in [0, 1] of one segment: hold (1 throughout), pulse (1 then 0), ramp (up or down)."""
     if steps < 1:

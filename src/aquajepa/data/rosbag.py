@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from aquajepa.data.schema import STREAMS, Episode, EpisodeRejected, validate_episode
+from aquajepa.sim.frames import quaternion_multiply, quaternion_rotate
 
 TOPIC_MAP_FORMAT = "aquajepa-topic-map/1"
 DEFAULT_TOPIC_MAP = "stonefish_bluerov2.yaml"
@@ -113,23 +114,6 @@ def stonefish_typestore(ros1: bool = False):
 # ------------------------------------------------------------------------------ frame handling
 _Q_ENU_FROM_NED = np.array([0.0, np.sqrt(0.5), np.sqrt(0.5), 0.0])  # 180 deg about (1, 1, 0)/sqrt(2)
 _Q_FRD_FROM_FLU = np.array([0.0, 1.0, 0.0, 0.0])                    # 180 deg about x
-
-
-def quaternion_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product of quaternions (..., 4) in w, x, y, z order."""
-    aw, ax, ay, az = np.moveaxis(np.asarray(a, float), -1, 0)
-    bw, bx, by, bz = np.moveaxis(np.asarray(b, float), -1, 0)
-    return np.stack([aw * bw - ax * bx - ay * by - az * bz,
-                     aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx,
-                     aw * bz + ax * by - ay * bx + az * bw], axis=-1)
-
-
-def quaternion_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Rotate vectors (..., 3) by unit quaternions (..., 4) wxyz."""
-    qv = np.concatenate([np.zeros((*np.shape(v)[:-1], 1)), v], axis=-1)
-    conj = np.asarray(q, float) * np.array([1.0, -1.0, -1.0, -1.0])
-    return quaternion_multiply(quaternion_multiply(q, qv), conj)[..., 1:]
 
 
 def body_vector_to_flu(v: np.ndarray, frames: str) -> np.ndarray:

@@ -31,21 +31,16 @@ from typing import Any
 
 import numpy as np
 
-SCHEMA_VERSION = 1
-CONTROL_DT = 0.1  # s; the paper's 10 Hz control and sampling rate
-NUM_THRUSTERS = 8
-PROPRIO_FIELDS = (
-    "dvl_vx", "dvl_vy", "dvl_vz",          # body frame, m/s (0 while the DVL is invalid)
-    "gyro_x", "gyro_y", "gyro_z",          # body frame, rad/s
-    "accel_x", "accel_y", "accel_z",       # specific force, body frame, m/s^2 (+9.81 on z at rest)
-    "quat_w", "quat_x", "quat_y", "quat_z",  # orientation body -> world
-    "pressure",                            # gauge pressure, Pa
-    "altitude",                            # DVL altitude, m (0 while the DVL is invalid)
+from aquajepa.facts import (  # noqa: F401  (the proprio layout, re-exported: part of the schema)
+    ACTION_DIM,
+    CONTROL_DT,
+    DVL_VELOCITY,
+    MASK_FIELDS,
+    PROPRIO_DIM,
+    PROPRIO_FIELDS,
 )
-PROPRIO_DIM = len(PROPRIO_FIELDS)
-DVL_VELOCITY = slice(0, 3)
-ALTITUDE_INDEX = 14
-MASK_FIELDS = ("camera", "sonar", "proprio")
+
+SCHEMA_VERSION = 1
 STREAMS = ("camera", "sonar", "imu", "dvl", "pressure", "command")
 PRIVILEGED_FIELDS = {  # name -> (per-tick shape, dtype); world frame ENU except angular velocity (body FLU)
     "position": ((3,), np.float64),          # m
@@ -164,7 +159,7 @@ def validate_episode(episode: Episode) -> None:
                                f" {np.asarray(stamps).shape}")
 
     expected_tail = {"proprio": (PROPRIO_DIM,), "mask": (len(MASK_FIELDS),), "dvl_valid": (),
-                     "commands": (NUM_THRUSTERS,)}
+                     "commands": (ACTION_DIM,)}
     for name, tail in expected_tail.items():
         shape = np.asarray(getattr(episode, name)).shape
         if shape[1:] != tail:

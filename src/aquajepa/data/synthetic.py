@@ -10,8 +10,9 @@ import os
 
 import numpy as np
 
-from aquajepa.data.schema import CONTROL_DT, STREAMS, Episode
+from aquajepa.data.schema import STREAMS, Episode
 from aquajepa.data.store import EpisodeStore, assign_splits
+from aquajepa.facts import CONTROL_DT
 
 
 def synthetic_episode(episode_id: str, num_ticks: int = 30, image_size: tuple[int, int] = (32, 40),

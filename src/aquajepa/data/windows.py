@@ -14,10 +14,9 @@ from typing import Any
 
 import numpy as np
 
-from aquajepa.data.schema import DVL_VELOCITY, PROPRIO_DIM
 from aquajepa.data.store import EpisodeStore
+from aquajepa.facts import ACTION_DIM, DVL_VELOCITY, MASK_FIELDS, PROPRIO_DIM, SONAR_PROFILE_BINS
 
-SONAR_PROFILE_BINS = 32
 DEFAULT_IMAGE_SIZE = (96, 128)
 _STD_FLOOR = 1e-6  # keeps normalization finite for channels constant over a split
 
@@ -92,7 +91,7 @@ def observation_to_tensors(obs: Mapping[str, Any], image_size: tuple[int, int] =
     sonar = sonar_to_model(obs["sonar"], image_size)
     proprio = torch.from_numpy(_flatten_leading(obs["proprio"], 1, "proprio").astype(np.float32, copy=True))
     mask = torch.from_numpy(_flatten_leading(obs["mask"], 1, "mask").astype(np.float32, copy=True))
-    if proprio.shape[-1] != PROPRIO_DIM or mask.shape[-1] != 3:
+    if proprio.shape[-1] != PROPRIO_DIM or mask.shape[-1] != len(MASK_FIELDS):
         raise ValueError(f"proprio must be (..., 15) and mask (..., 3), got {tuple(proprio.shape)}, "
                          f"{tuple(mask.shape)}")
     sizes = {camera.shape[0], sonar.shape[0], proprio.shape[0], mask.shape[0]}
@@ -145,9 +144,9 @@ class WindowDataset:
         self._sonar = np.empty((total, 1, height, width), np.float32)
         self._profile = np.empty((total, SONAR_PROFILE_BINS), np.float32)
         self._proprio = np.empty((total, PROPRIO_DIM), np.float32)
-        self._mask = np.empty((total, 3), np.float32)
+        self._mask = np.empty((total, len(MASK_FIELDS)), np.float32)
         self._dvl_valid = np.empty((total,), np.float32)
-        self._commands = np.empty((total, 8), np.float32)
+        self._commands = np.empty((total, ACTION_DIM), np.float32)
         self._time = np.empty((total,), np.float64)
         starts, offset = [], 0
         for index, (eid, length) in enumerate(zip(self.episode_ids, lengths, strict=True)):

@@ -56,6 +56,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from aquajepa.benchmark.scenes import episode_label, read_scene
 from aquajepa.evaluation import figures, stats, tables
 from aquajepa.evaluation.report_paper import (
     PAPER_CITATION,
@@ -64,6 +65,7 @@ from aquajepa.evaluation.report_paper import (
     PAPER_SEEDWISE_EFFECTS,
     PaperTable,
 )
+from aquajepa.facts import SUCCESS_RADIUS
 
 ENSEMBLE_PATH = Path("closed_loop/ensemble.parquet")
 SEEDWISE_PATH = Path("closed_loop/seedwise.parquet")
@@ -202,40 +204,22 @@ def _episode_trajectory_groups(run_dir: Path) -> dict[str, list[Path]]:
     return groups
 
 
-def _layout_obstacles(scenario_json: str) -> list[dict]:
-    """Obstacles of the world a closed-loop episode ran in, rebuilt from its scenario."""
-    from aquajepa.sim import Scenario, build_layout
-
-    scenario = Scenario.from_dict(json.loads(scenario_json))
-    obstacles = []
-    for obstacle in build_layout(scenario.layout, scenario.seed).obstacles:
-        if obstacle.kind == "cylinder":
-            obstacles.append({"x": obstacle.x, "y": obstacle.y, "radius": obstacle.size[0]})
-        else:  # box: size is (half length, half width)
-            obstacles.append({"center": (obstacle.x, obstacle.y), "yaw": obstacle.yaw,
-                              "size": (2 * obstacle.size[0], 2 * obstacle.size[1])})
-    return obstacles
+def _obstacle_shape(obstacle) -> dict:
+    """A simulator obstacle as :func:`figures.plot_trajectory_overview` draws it (world ENU, m)."""
+    if obstacle.kind == "cylinder":
+        return {"x": obstacle.x, "y": obstacle.y, "radius": obstacle.size[0]}
+    # box: size is (half length, half width)
+    return {"center": (obstacle.x, obstacle.y), "yaw": obstacle.yaw,
+            "size": (2 * obstacle.size[0], 2 * obstacle.size[1])}
 
 
 def load_episode_trajectories(paths: list[Path]) -> dict:
-    """Per-episode trajectory files of one scenario (closed-loop stage format) -> a scene dict as
-    :func:`load_trajectory` returns; labels are ``method`` (seed -1) or ``method/seedS``."""
-    trajectories, goal, scenario_json = {}, None, None
-    for path in paths:
-        method, seed = path.parent.parent.name, int(path.parent.name.removeprefix("seed"))
-        with np.load(path) as arrays:
-            missing = [k for k in ("position", "goal") if k not in arrays]
-            if missing:
-                raise ValueError(f"{path}: missing array(s) {missing}")
-            trajectories[method if seed == -1 else f"{method}/seed{seed}"] = arrays["position"]
-            goal = arrays["goal"] if goal is None else goal
-            if scenario_json is None and "scenario_json" in arrays:
-                scenario_json = str(arrays["scenario_json"])
-    scenario_id = json.loads(scenario_json).get("scenario_id", paths[0].stem) if scenario_json else paths[0].stem
-    goal = np.asarray(goal, dtype=float)
-    return {"scenario_id": scenario_id, "goal": goal.reshape(-1, goal.shape[-1])[0], "start": None,
-            "goal_radius": 1.0, "obstacles": _layout_obstacles(scenario_json) if scenario_json else [],
-            "trajectories": trajectories}
+    """Per-episode trajectory files of one scenario (closed-loop stage format), read by the benchmark's
+    scene reader, -> a scene dict as :func:`load_trajectory` returns; labels are ``method`` (seed -1)
+    or ``method/seedS``."""
+    scene = read_scene({episode_label(path): path for path in paths})
+    return {"scenario_id": scene.scenario_id, "goal": scene.goal, "start": None, "goal_radius": scene.goal_radius,
+            "obstacles": [_obstacle_shape(o) for o in scene.obstacles], "trajectories": scene.positions()}
 
 
 def load_trajectory(path: Path) -> dict:
@@ -251,7 +235,7 @@ def load_trajectory(path: Path) -> dict:
             raise ValueError(f"{path}: missing key(s) {missing}")
         paths = {m: np.asarray(p, dtype=float) for m, p in raw["trajectories"].items()}
         return {"scenario_id": raw.get("scenario_id", path.stem), "goal": raw["goal"], "start": raw.get("start"),
-                "goal_radius": float(raw.get("goal_radius", 1.0)), "obstacles": raw["obstacles"],
+                "goal_radius": float(raw.get("goal_radius", SUCCESS_RADIUS)), "obstacles": raw["obstacles"],
                 "trajectories": paths}
     with np.load(path) as arrays:
         missing = [k for k in ("goal", "obstacles") if k not in arrays]
@@ -260,7 +244,7 @@ def load_trajectory(path: Path) -> dict:
         paths = {k[len("traj_"):]: arrays[k] for k in arrays.files if k.startswith("traj_")}
         return {"scenario_id": path.stem, "goal": arrays["goal"],
                 "start": arrays.get("start"),
-                "goal_radius": float(arrays["goal_radius"]) if "goal_radius" in arrays else 1.0,
+                "goal_radius": float(arrays["goal_radius"]) if "goal_radius" in arrays else SUCCESS_RADIUS,
                 "obstacles": [tuple(o) for o in arrays["obstacles"]], "trajectories": paths}
 
 

@@ -11,14 +11,13 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 import pandas as pd
 
+from aquajepa.benchmark.studies import STUDIES
 from aquajepa.evaluation.stats import LAYOUT_ORDER, REGIME_ORDER
+from aquajepa.facts import JERLOV_LEVELS, TRAINING_SEEDS
 
-JERLOV_LEVELS = (0.10, 0.15, 0.20, 0.25)
-ENSEMBLE_METHODS = ("reactive", "state_only", "aquajepa_base", "supervised", "recurrent",
-                    "aquajepa_robust")
-SEEDWISE_METHODS = ("aquajepa_base", "aquajepa_c", "aquajepa_s", "state_only", "supervised_nodrop",
-                    "recurrent_nodrop")
-SEEDWISE_SEEDS = (11, 22, 33)
+ENSEMBLE_METHODS = STUDIES["ensemble"]
+SEEDWISE_METHODS = STUDIES["seedwise"]
+SEEDWISE_SEEDS = TRAINING_SEEDS
 CONDITIONS = ("nominal", "camera_absent", "sonar_absent", "dvl_absent", "camera_dvl_absent")
 PREDICTION_METHODS = ("state_only", "aquajepa_base", "supervised", "recurrent", "aquajepa_robust",
                       "wo_ema", "wo_margin", "wo_masks", "wo_modality_dropout")

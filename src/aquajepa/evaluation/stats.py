@@ -43,10 +43,12 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+from aquajepa.facts import EVALUATION_LAYOUTS, REGIMES
+
 BASE_METHOD = "aquajepa_base"
 FACTORS = ("layout", "jerlov", "regime")
-LAYOUT_ORDER = ("open_arc", "east_corridor", "north_slalom")
-REGIME_ORDER = ("nominal", "shifted")
+LAYOUT_ORDER = EVALUATION_LAYOUTS
+REGIME_ORDER = REGIMES
 REQUIRED_RECORD_COLUMNS = (
     "method", "seed", "scenario_id", "layout", "jerlov", "regime", "cell",
     "success", "final_error", "collision", "min_clearance",

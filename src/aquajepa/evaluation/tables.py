@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from aquajepa.benchmark.studies import STUDIES
 from aquajepa.evaluation.stats import (
     FACTORS,
     closed_loop_summary,
@@ -50,7 +51,7 @@ METHOD_LABELS = {
     "wo_masks": "w/o explicit masks",
     "wo_modality_dropout": "w/o modality dropout",
 }
-ENSEMBLE_ORDER = ("reactive", "state_only", "aquajepa_base", "supervised", "recurrent", "aquajepa_robust")
+ENSEMBLE_ORDER = STUDIES["ensemble"]  # table rows in the study's order
 SEEDWISE_FAMILY = ("aquajepa_base", "aquajepa_c", "aquajepa_s")
 SEEDWISE_CONTROLS = ("state_only", "supervised_nodrop", "recurrent_nodrop", "supervised", "recurrent")
 PREDICTION_ORDER = ("state_only", "aquajepa_base", "aquajepa_c", "aquajepa_s", "supervised", "recurrent",

@@ -7,13 +7,13 @@ from typing import NamedTuple
 import torch
 from torch import nn
 
+from aquajepa.facts import MASK_FIELDS, PROPRIO_DIM
 from aquajepa.models import fused
 
 LATENT_DIM = 64
 IMAGE_CHANNELS = (32, 64, 96, 128)
 GROUPNORM_GROUPS = 8
-PROPRIO_DIM = 15
-MASK_DIM = 3
+MASK_DIM = len(MASK_FIELDS)
 MLP_HIDDEN = 128
 
 

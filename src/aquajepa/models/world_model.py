@@ -15,17 +15,12 @@ from collections.abc import Mapping
 import torch
 from torch import nn
 
+from aquajepa.facts import ACTION_DIM, DVL_PROPRIO_INDICES, HORIZON, PROPRIO_DIM, SONAR_PROFILE_BINS
 from aquajepa.models.encoders import LATENT_DIM, MLP_HIDDEN, EncoderOutput, ObservationEncoder, mlp
 from aquajepa.models.registry import MethodConfig
 
-ACTION_DIM = 8
-HORIZON = 5
-SONAR_PROFILE_BINS = 32
 VELOCITY_DIM = 3
 EMA_MOMENTUM = 0.99
-# proprio layout (docs/interfaces.md): DVL velocity 0:3, gyro 3:6, accel 6:9, quaternion 9:13,
-# pressure 13, DVL altitude 14. DVL dropout and the DVL-absent intervention zero these.
-DVL_PROPRIO_INDICES = (0, 1, 2, 14)
 # Floor on the per-feature std used for normalization: a near-constant feature (e.g. a quaternion
 # component in level flight) must not be blown up into noise.
 PROPRIO_STD_FLOOR = 1e-3
@@ -116,8 +111,8 @@ class WorldModel(nn.Module):
         self.horizon = int(horizon)
         mean = torch.as_tensor(proprio_mean, dtype=torch.float32).reshape(-1)
         std = torch.as_tensor(proprio_std, dtype=torch.float32).reshape(-1)
-        if mean.numel() != 15 or std.numel() != 15:
-            raise ValueError(f"proprio_mean/proprio_std must have 15 entries, got {mean.numel()}/{std.numel()}")
+        if mean.numel() != PROPRIO_DIM or std.numel() != PROPRIO_DIM:
+            raise ValueError(f"proprio_mean/proprio_std must have {PROPRIO_DIM} entries, got {mean.numel()}/{std.numel()}")
         if not (torch.isfinite(mean).all() and torch.isfinite(std).all()):
             raise ValueError("proprio_mean/proprio_std contain non-finite values")
         self.register_buffer("proprio_mean", mean)

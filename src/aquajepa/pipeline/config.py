@@ -16,53 +16,13 @@ from typing import Annotated, Any, Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-# Used only where the model registry / simulator cannot be imported (they are built in parallel);
-# when they can, their own lists are authoritative.
-FALLBACK_METHODS = (
-    "aquajepa_base", "aquajepa_c", "aquajepa_s", "aquajepa_robust", "state_only", "supervised",
-    "recurrent", "wo_ema", "wo_margin", "wo_masks", "wo_modality_dropout", "supervised_nodrop",
-    "recurrent_nodrop",
-)
-FALLBACK_LAYOUTS = ("open_arc", "east_corridor", "north_slalom")
-FALLBACK_STUDIES = {
-    "ensemble": ("reactive", "state_only", "aquajepa_base", "supervised", "recurrent", "aquajepa_robust"),
-    "seedwise": ("aquajepa_base", "aquajepa_c", "aquajepa_s", "state_only", "supervised_nodrop",
-                 "recurrent_nodrop"),
-}
-REACTIVE = "reactive"  # the closed-loop controller without a learned model (never trained)
-CONTROL_DT = 0.1  # s, one control step (the simulator's 10 Hz); durations are whole steps
-PAPER_SEEDS = (11, 22, 33)
+from aquajepa.benchmark.studies import REACTIVE, STUDIES
+from aquajepa.facts import CONTROL_DT, EVALUATION_LAYOUTS, TRAINING_SEEDS
+from aquajepa.models.registry import METHODS
 
 
 class PresetError(ValueError):
     """A preset file or override is invalid; the message names the file and the key."""
-
-
-def known_methods() -> tuple[str, ...]:
-    """Names of trainable methods: the model registry's when importable, else the paper's list."""
-    try:
-        from aquajepa.models.registry import METHODS
-    except ImportError:
-        return FALLBACK_METHODS
-    return tuple(METHODS)
-
-
-def study_members(study: str) -> tuple[str, ...]:
-    """Controllers a closed-loop study can run (the benchmark's list when importable)."""
-    try:
-        from aquajepa.evaluation.closed_loop import STUDIES
-    except ImportError:
-        return FALLBACK_STUDIES[study]
-    return tuple(STUDIES[study])
-
-
-def known_layouts() -> tuple[str, ...]:
-    """Names of the closed-loop evaluation layouts (the simulator's when importable)."""
-    try:
-        from aquajepa.sim import EVALUATION_LAYOUTS
-    except ImportError:
-        return FALLBACK_LAYOUTS
-    return tuple(EVALUATION_LAYOUTS)
 
 
 PositiveInt = Annotated[int, Field(gt=0)]
@@ -98,7 +58,7 @@ class TrainConfig(_Section):
     """Training runs: every method x every seed (SPEC section 5)."""
 
     methods: Annotated[list[str], Field(min_length=1)]
-    seeds: Annotated[list[int], Field(min_length=1)] = list(PAPER_SEEDS)
+    seeds: Annotated[list[int], Field(min_length=1)] = list(TRAINING_SEEDS)
     epochs: PositiveInt = 18
     batch_size: PositiveInt = 64
     learning_rate: Annotated[float, Field(gt=0)] = 3e-4
@@ -121,7 +81,7 @@ class StudyConfig(_Section):
     enabled: bool = True
     controllers: Annotated[list[str], Field(min_length=1)]
     # ensemble study: the seeds whose checkpoints form each ensemble; seed-wise: one run per seed.
-    seeds: Annotated[list[int], Field(min_length=1)] = list(PAPER_SEEDS)
+    seeds: Annotated[list[int], Field(min_length=1)] = list(TRAINING_SEEDS)
 
 
 class ClosedLoopConfig(_Section):
@@ -131,7 +91,7 @@ class ClosedLoopConfig(_Section):
     seedwise: StudyConfig
     replicates: PositiveInt = 5
     duration: Seconds = 55.0  # s per episode
-    layouts: Annotated[list[str], Field(min_length=1)] = list(FALLBACK_LAYOUTS)
+    layouts: Annotated[list[str], Field(min_length=1)] = list(EVALUATION_LAYOUTS)
     jerlov: Annotated[list[Annotated[float, Field(ge=0, le=1)]], Field(min_length=1)] = [0.10, 0.15, 0.20, 0.25]
     regimes: Annotated[list[Literal["nominal", "shifted"]], Field(min_length=1)] = ["nominal", "shifted"]
     # Each (study, controller[, seed]) is split into this many scenario shards, each one task.
@@ -161,8 +121,7 @@ class Preset(_Section):
 
     @model_validator(mode="after")
     def _cross_references(self) -> Preset:
-        methods = known_methods()
-        _require_subset("train.methods", self.train.methods, methods, "a known method")
+        _require_subset("train.methods", self.train.methods, METHODS, "a known method")
         _require_unique("train.methods", self.train.methods)
         _require_unique("train.seeds", self.train.seeds)
         if self.prediction.methods is not None:
@@ -172,14 +131,14 @@ class Preset(_Section):
         for study in ("ensemble", "seedwise"):
             cfg: StudyConfig = getattr(self.closed_loop, study)
             key = f"closed_loop.{study}"
-            _require_subset(f"{key}.controllers", cfg.controllers, study_members(study),
+            _require_subset(f"{key}.controllers", cfg.controllers, STUDIES[study],
                             f"a controller of the {study} study")
             _require_subset(f"{key}.controllers", cfg.controllers, trained_or_reactive,
                             "in train.methods (or 'reactive')")
             _require_unique(f"{key}.controllers", cfg.controllers)
             _require_subset(f"{key}.seeds", cfg.seeds, self.train.seeds, "in train.seeds")
             _require_unique(f"{key}.seeds", cfg.seeds)
-        _require_subset("closed_loop.layouts", self.closed_loop.layouts, known_layouts(), "a known layout")
+        _require_subset("closed_loop.layouts", self.closed_loop.layouts, EVALUATION_LAYOUTS, "a known layout")
         for key, seconds in (("data.duration", self.data.duration), ("closed_loop.duration", self.closed_loop.duration)):
             ticks = seconds / CONTROL_DT
             if abs(ticks - round(ticks)) > 1e-6:
@@ -304,3 +263,11 @@ def load_preset(name_or_path: str | os.PathLike[str], overrides: Iterable[str] =
     if not isinstance(raw, Mapping):
         raise PresetError(f"{path}: the top level must be a mapping of sections")
     return validate_preset(apply_overrides(raw, overrides), source)
+
+
+def preset_data(name_or_path: str | os.PathLike[str]) -> dict[str, Any]:
+    """The data section of a preset for ``aquajepa collect --preset``: ``episodes``, ``duration`` (s),
+    ``image_size`` (H, W) and ``seed``. Raises :class:`PresetError` like :func:`load_preset`."""
+    data = load_preset(name_or_path).data
+    return {"episodes": data.episodes, "duration": data.duration, "image_size": tuple(data.image_size),
+            "seed": data.seed}

@@ -19,7 +19,9 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from aquajepa.pipeline.config import REACTIVE, Preset, Resources
+from aquajepa.benchmark.studies import REACTIVE
+from aquajepa.facts import TRAINING_SEEDS
+from aquajepa.pipeline.config import Preset, Resources
 from aquajepa.pipeline.graph import Job, TaskContext, source_fingerprint
 from aquajepa.pipeline.graph import Resources as JobResources
 
@@ -181,66 +183,13 @@ def merge_tables(task: TaskContext) -> dict[str, Any]:
 
 def merge_closed_loop(task: TaskContext) -> dict[str, Any]:
     """Merge a study's shard tables and write trajectory overviews (one scenario per file) beside them."""
+    from aquajepa.benchmark.scenes import write_trajectory_overviews
+    from aquajepa.benchmark.shards import SHARDS_DIR
+
     summary = merge_tables(task)
-    shard_roots = [task.inputs[role] / STUDY_DIR / "shards" for role in sorted(task.inputs)]
+    shard_roots = [task.inputs[role] / STUDY_DIR / SHARDS_DIR for role in sorted(task.inputs)]
     written = write_trajectory_overviews([r for r in shard_roots if r.is_dir()], task.out_dir / TRAJECTORY_DIR)
     return {**summary, "trajectory_overviews": written}
-
-
-def overview_scenarios(scenario_ids: list[str]) -> list[str]:
-    """The scenarios drawn in the report: replicate 0 of every (layout, regime) at its clearest water."""
-    chosen: dict[tuple[str, str], str] = {}
-    for sid in sorted(scenario_ids):
-        layout, jerlov, regime, replicate = sid.split("/")
-        if replicate == "r0" and (layout, regime) not in chosen:
-            chosen[(layout, regime)] = sid  # sorted: the lowest Jerlov coefficient comes first
-    return sorted(chosen.values())
-
-
-def _obstacle_json(obstacle) -> list[float] | dict[str, list[float]]:
-    import math
-
-    if obstacle.kind == "cylinder":
-        return [obstacle.x, obstacle.y, obstacle.size[0]]
-    half_length, half_width = obstacle.size[:2]
-    if abs(math.sin(2 * obstacle.yaw)) > 1e-3:  # not axis-aligned: drawn as its enclosing circle
-        return [obstacle.x, obstacle.y, math.hypot(half_length, half_width)]
-    if abs(math.cos(obstacle.yaw)) < 0.5:
-        half_length, half_width = half_width, half_length
-    return {"center": [obstacle.x, obstacle.y], "size": [2 * half_length, 2 * half_width]}
-
-
-def write_trajectory_overviews(shard_roots: list[Path], out_dir: Path, stride: int = 5) -> int:
-    """Combine per-episode trajectories (``<root>/<method>/seed<S>/<scenario>.npz``) into the report's
-    overview JSON files: goal, start, obstacles of the scenario's layout, every controller's (T, 3) path
-    (every ``stride``-th sample). Returns the number of files written."""
-    import numpy as np
-
-    episodes: dict[str, dict[str, Path]] = {}
-    for root in shard_roots:
-        for path in sorted(root.glob("*/seed*/*.npz")):
-            method, seed = path.parent.parent.name, int(path.parent.name.removeprefix("seed"))
-            scenario_id = path.name.removesuffix(".npz").replace("__", "/")
-            episodes.setdefault(scenario_id, {})[method if seed == -1 else f"{method}/seed{seed}"] = path
-    if not episodes:
-        return 0
-    from aquajepa.sim import Scenario, build_layout
-
-    out_dir.mkdir(parents=True, exist_ok=True)
-    for scenario_id in overview_scenarios(list(episodes)):
-        paths, scenario, goal, start = {}, None, None, None
-        for label, path in sorted(episodes[scenario_id].items()):
-            with np.load(path) as data:
-                position = data["position"]
-                paths[label] = position[::stride].tolist() + [position[-1].tolist()]
-                if scenario is None:
-                    scenario = Scenario.from_dict(json.loads(str(data["scenario_json"])))
-                    goal, start = data["goal"].tolist(), position[0].tolist()
-        layout = build_layout(scenario.layout, scenario.seed)
-        overview = {"scenario_id": scenario_id, "goal": goal, "start": start, "goal_radius": 1.0,
-                    "obstacles": [_obstacle_json(o) for o in layout.obstacles], "trajectories": paths}
-        (out_dir / f"{scenario_id.replace('/', '__')}.json").write_text(json.dumps(overview))
-    return len(overview_scenarios(list(episodes)))
 
 
 # --------------------------------------------------------------------------------------------
@@ -328,28 +277,17 @@ def link_models(task: TaskContext, models_dir: Path) -> Path:
 
 
 def select_scenarios(params: Mapping[str, Any]) -> list:
-    """This shard's factorial scenarios: the preset's layouts x Jerlov x regimes x replicates, each
-    shortened to ``duration`` s, then every ``shards``-th one from ``shard``."""
-    import dataclasses
+    """This shard's factorial scenarios (:func:`aquajepa.benchmark.plan.select_scenarios` of the job's params)."""
+    from aquajepa.benchmark.plan import select_scenarios as select
 
-    from aquajepa.evaluation.closed_loop import scenario_factors
-    from aquajepa.sim import factorial_scenarios
-
-    chosen = []
-    for scenario in factorial_scenarios(params["replicates"]):
-        factors = scenario_factors(scenario)
-        if (factors["layout"] in params["layouts"] and factors["regime"] in params["regimes"]
-                and any(abs(factors["jerlov"] - j) < 1e-9 for j in params["jerlov"])):
-            chosen.append(dataclasses.replace(scenario, duration=params["duration"]))
-    if not chosen:
-        raise ValueError("closed_loop: the preset's layouts, jerlov and regimes select no scenario")
-    return chosen[params["shard"]::params["shards"]]
+    return select(params["replicates"], params["layouts"], params["jerlov"], params["regimes"], params["duration"],
+                  params["shard"], params["shards"])
 
 
 def closed_loop(task: TaskContext) -> dict[str, Any]:
     """One shard of one controller of a closed-loop study -> ``records.parquet`` (one row per episode);
     resumable per scenario (the benchmark's own shards live in ``study/``)."""
-    from aquajepa.evaluation.closed_loop import TRAINING_SEEDS, run_study
+    from aquajepa.benchmark.runner import run_study
 
     p = task.params
     frame = run_study(link_models(task, task.out_dir / "models"), p["study"], task.out_dir / STUDY_DIR,

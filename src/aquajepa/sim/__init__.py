@@ -1,10 +1,9 @@
 """Embedded underwater simulator: BlueROV2 Heavy in MuJoCo scenes with camera, imaging sonar,
 IMU, DVL and pressure. Start with ``Scenario`` and ``UnderwaterEnv``; see docs/simulator.md."""
 
+from aquajepa.facts import CONTROL_DT, PROPRIO_FIELDS
 from aquajepa.sim import gl  # noqa: F401  (selects the OpenGL backend before MuJoCo loads)
 from aquajepa.sim.env import (
-    CONTROL_DT,
-    PROPRIO_FIELDS,
     BatchedUnderwaterEnv,
     UnderwaterEnv,
     check_action,

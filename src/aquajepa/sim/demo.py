@@ -12,7 +12,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.patches import Circle, Polygon  # noqa: E402
 
+from aquajepa.facts import CONTROL_DT  # noqa: E402
 from aquajepa.sim.env import UnderwaterEnv  # noqa: E402
+from aquajepa.sim.frames import yaw_from_quaternion  # noqa: E402
 from aquajepa.sim.scenarios import JERLOV_LEVELS, factorial_scenarios  # noqa: E402
 from aquajepa.sim.scene import EVALUATION_LAYOUTS, Layout  # noqa: E402
 from aquajepa.sim.sensors import SensorConfig  # noqa: E402
@@ -96,9 +98,8 @@ def episode_animation(out_path: Path, layout: str = "open_arc", jerlov: float = 
     obs, info = env.reset()
     path, frames = [info["position"]], []
     fig, (ax_cam, ax_sonar, ax_map) = plt.subplots(1, 3, figsize=(10.5, 3.4))
-    for k in range(int(round(seconds / 0.1))):
-        w, x, y, z = info["quaternion"]
-        yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    for k in range(int(round(seconds / CONTROL_DT))):
+        yaw = yaw_from_quaternion(info["quaternion"])
         d = info["goal"] - info["position"]
         err = (math.atan2(d[1], d[0]) - yaw + math.pi) % (2 * math.pi) - math.pi
         obs, _, _, _, info = env.step(_demo_command(info["time"], err), observe=k % 2 == 1)

@@ -10,6 +10,8 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
+from aquajepa.facts import ACTION_DIM, CONTROL_DT, MASK_FIELDS, PROPRIO_DIM
+from aquajepa.sim.frames import rotation_entries
 from aquajepa.sim.scenarios import Scenario
 from aquajepa.sim.scene import Layout, build_layout, build_mjcf
 from aquajepa.sim.sensors import (
@@ -25,17 +27,13 @@ from aquajepa.sim.sensors import (
 from aquajepa.sim.vehicle import BLUEROV2_HEAVY, Hydrodynamics, VehicleParams, thrust_wrench
 from aquajepa.sim.water import current_vector
 
-CONTROL_DT = 0.1  # s, one env step = one 10 Hz sample
-PROPRIO_FIELDS: tuple[str, ...] = ("dvl_vx", "dvl_vy", "dvl_vz", "gyro_x", "gyro_y", "gyro_z",
-                                   "accel_x", "accel_y", "accel_z", "quat_w", "quat_x", "quat_y", "quat_z",
-                                   "pressure", "altitude")
 CLEARANCE_HORIZON = 20.0  # m: clearances beyond this are reported as this value
 
 
 def check_action(action, n: int | None = None) -> np.ndarray:
     """Validate thruster commands: shape (8,) or (n, 8), finite, within [-1, 1]."""
     a = np.asarray(action, dtype=float)
-    expected = (8,) if n is None else (n, 8)
+    expected = (ACTION_DIM,) if n is None else (n, ACTION_DIM)
     if a.shape != expected:
         raise ValueError(f"action: expected shape {expected}, got {a.shape}")
     if not np.all(np.isfinite(a)):
@@ -43,12 +41,6 @@ def check_action(action, n: int | None = None) -> np.ndarray:
     if np.any(np.abs(a) > 1.0 + 1e-9):
         raise ValueError(f"action: thruster commands must lie in [-1, 1], got max |u| = {np.abs(a).max():.4g}")
     return np.clip(a, -1.0, 1.0)
-
-
-def _quat_to_mat(w: float, x: float, y: float, z: float) -> tuple[float, ...]:
-    return (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y))
 
 
 class UnderwaterEnv(gym.Env):
@@ -99,10 +91,10 @@ class UnderwaterEnv(gym.Env):
         self.observation_space = spaces.Dict({
             "camera": spaces.Box(0, 255, (h.image_height, w, 3), np.uint8),
             "sonar": spaces.Box(0.0, 1.0, (s.sonar_beams, s.sonar_bins), np.float32),
-            "proprio": spaces.Box(-np.inf, np.inf, (15,), np.float32),
-            "mask": spaces.Box(0.0, 1.0, (3,), np.float32),
+            "proprio": spaces.Box(-np.inf, np.inf, (PROPRIO_DIM,), np.float32),
+            "mask": spaces.Box(0.0, 1.0, (len(MASK_FIELDS),), np.float32),
         })
-        self.action_space = spaces.Box(-1.0, 1.0, (8,), np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, (ACTION_DIM,), np.float32)
         self.step_index = 0
         self._last_camera: np.ndarray | None = None
 
@@ -150,7 +142,7 @@ class UnderwaterEnv(gym.Env):
         contact = False
         for _ in range(self.substeps):
             qpos = d.qpos
-            xmat = _quat_to_mat(qpos[3], qpos[4], qpos[5], qpos[6])
+            xmat = rotation_entries(qpos[3], qpos[4], qpos[5], qpos[6])
             force, torque = self.hydro.wrench(d.qvel, xmat, self._current, dt, thrust)
             d.xfrc_applied[body, :3] = force
             d.xfrc_applied[body, 3:] = torque
@@ -171,7 +163,7 @@ class UnderwaterEnv(gym.Env):
         pressure = pressure_measure(-float(d.xpos[self.body][2]), self.params.water_density, self.sensors,
                                     noise_rng(seed, k, "pressure"))
         proprio = np.concatenate([dvl_v, gyro, accel, q, [pressure, altitude]]).astype(np.float32)
-        obs = {"proprio": proprio, "mask": np.ones(3, dtype=np.float32)}
+        obs = {"proprio": proprio, "mask": np.ones(len(MASK_FIELDS), dtype=np.float32)}
         if observe:
             obs["camera"] = self.camera.observe(d, noise_rng(seed, k, "camera"))
             obs["sonar"] = self.sonar.observe(d, noise_rng(seed, k, "sonar"))

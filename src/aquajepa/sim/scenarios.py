@@ -8,11 +8,10 @@ from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
+from aquajepa.facts import JERLOV_LEVELS, REGIMES
 from aquajepa.sim.scene import EVALUATION_LAYOUTS, TRAINING_LAYOUTS, check_layout_name
 from aquajepa.sim.water import check_jerlov
 
-JERLOV_LEVELS: tuple[float, ...] = (0.10, 0.15, 0.20, 0.25)
-REGIMES: tuple[str, ...] = ("nominal", "shifted")
 NOMINAL_CURRENT = 0.08  # m/s
 SHIFTED_CURRENT = 0.18  # m/s
 SHIFTED_EFFICIENCY = (0.82, 0.88)  # horizontal thrusters, uniform per thruster

@@ -15,12 +15,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from aquajepa.facts import EVALUATION_LAYOUTS
 from aquajepa.sim.vehicle import BLUEROV2_HEAVY, VehicleParams
 
 SEABED_Z = -5.0  # m
 START_Z = -2.0  # m: 3 m altitude
 
-EVALUATION_LAYOUTS: tuple[str, ...] = ("open_arc", "east_corridor", "north_slalom")
 TRAINING_LAYOUTS: tuple[str, ...] = ("pillar_field", "wall_gap", "rock_garden", "channel")
 OTHER_LAYOUTS: tuple[str, ...] = ("open_water",)  # no obstacles: tests, tuning, demos
 ALL_LAYOUTS = EVALUATION_LAYOUTS + TRAINING_LAYOUTS + OTHER_LAYOUTS

@@ -13,7 +13,7 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
-from aquajepa.models.world_model import ACTION_DIM, DVL_PROPRIO_INDICES, HORIZON, SONAR_PROFILE_BINS
+from aquajepa.facts import ACTION_DIM, DVL_PROPRIO_INDICES, HORIZON, SONAR_PROFILE_BINS
 
 PIXELS_PER_METRE = 150.0  # image shift (px) per metre of horizontal displacement
 

@@ -1,4 +1,5 @@
-"""Command-line entry points of this stage (registered on the top-level ``aquajepa`` app)."""
+"""Command-line entry points of this stage (registered on the top-level ``aquajepa`` app):
+``aquajepa benchmark``, ``aquajepa benchmark-plot``, ``aquajepa benchmark-video``."""
 
 from __future__ import annotations
 
@@ -7,6 +8,9 @@ from typing import Annotated
 
 import typer
 
+from aquajepa.facts import TRAINING_SEEDS
+
+TRAINING_SEEDS_TEXT = ",".join(map(str, TRAINING_SEEDS))
 
 def register(app: typer.Typer) -> None:
     """Add this stage's sub-commands to ``app``."""
@@ -25,11 +29,12 @@ def register(app: typer.Typer) -> None:
             "--threads", min=1, help="torch threads (per worker; default 1 with --workers > 1)")] = None,
         workers: Annotated[int, typer.Option(
             "--workers", min=1, help="processes running controller batches in parallel")] = 1,
-        seeds: Annotated[str, typer.Option("--seeds", help="training seeds, comma-separated")] = "11,22,33",
+        seeds: Annotated[str, typer.Option("--seeds", help="training seeds, comma-separated")] = TRAINING_SEEDS_TEXT,
         progress: Annotated[bool, typer.Option("--progress/--no-progress")] = True,
     ) -> None:
         """Run the paired closed-loop benchmark: every controller of a study on every scenario."""
-        from aquajepa.evaluation.closed_loop import parse_image_size, parse_seeds, run_study
+        from aquajepa.benchmark.runner import run_study
+        from aquajepa.parsing import parse_image_size, parse_seeds
 
         try:
             size = parse_image_size(image_size) if image_size else None
@@ -53,7 +58,7 @@ def register(app: typer.Typer) -> None:
         out: Annotated[Path, typer.Option("--out", help="picture path (.png, .pdf or .svg)")],
     ) -> None:
         """Top-down plot of one scenario with every controller's path, obstacles, goal and radius."""
-        from aquajepa.evaluation.trajectory_plot import plot_scenario
+        from aquajepa.benchmark.plots import plot_scenario
 
         try:
             plot_scenario(results, scenario, out)
@@ -74,8 +79,8 @@ def register(app: typer.Typer) -> None:
         image_size: Annotated[str | None, typer.Option("--image-size", help="HxW")] = None,
     ) -> None:
         """Episode video: camera, sonar and map side by side at every replan (animated GIF)."""
-        from aquajepa.evaluation.closed_loop import parse_image_size
-        from aquajepa.evaluation.trajectory_plot import record_episode_video
+        from aquajepa.benchmark.plots import record_episode_video
+        from aquajepa.parsing import parse_image_size
         from aquajepa.sim import factorial_scenarios
 
         try:

@@ -1,4 +1,4 @@
-"""Closed loop: oracle planning, 2 Hz hold, DVL-loss handling, reactive law, metrics."""
+"""The closed-loop rollout: oracle planning, 2 Hz hold, DVL-loss handling, reactive law, metrics."""
 
 from __future__ import annotations
 
@@ -7,17 +7,18 @@ import pytest
 import torch
 
 from aquajepa.control.candidates import PrimitiveBasis, build_candidates, candidate_names
-from aquajepa.control.planner import REPLAN_EVERY, desired_velocity
-from aquajepa.evaluation.closed_loop import (
+from aquajepa.control.planner import desired_velocity
+from aquajepa.control.rollout import (
     PlannerController,
     ReactiveController,
     episode_metrics,
     goal_in_body,
-    quaternion_to_matrix,
     run_episodes,
     zero_invalid_dvl,
 )
+from aquajepa.facts import REPLAN_EVERY
 from aquajepa.sim import BatchedUnderwaterEnv, SensorConfig
+from aquajepa.sim.frames import quaternion_to_matrix
 from aquajepa.sim.vehicle import allocation_matrix
 
 SENSORS = SensorConfig(image_height=32, image_width=40)

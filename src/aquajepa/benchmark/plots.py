@@ -1,32 +1,16 @@
-"""Top-down picture of one closed-loop scenario: every controller's path, obstacles, goal, radius."""
+"""Pictures of a study's episodes: the top-down plot of one scenario (every controller's path,
+obstacles, goal, success radius) and the video of one episode (camera, sonar, map)."""
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
 import numpy as np
 
-from aquajepa.atomic import atomic_write as _atomic_write
-from aquajepa.evaluation.closed_loop import SUCCESS_RADIUS, shard_name
-
-
-def scenario_trajectories(results_dir: str | Path, scenario_id: str) -> dict[str, dict[str, np.ndarray]]:
-    """Saved trajectories of ``scenario_id`` for every controller in a study's results directory.
-
-    Returns ``{label: trajectory}`` with labels ``method`` (ensembles, reactive) or ``method/seedS``.
-    Raises ValueError if none exist.
-    """
-    root = Path(results_dir) / "shards"
-    found = {}
-    for path in sorted(root.glob(f"*/seed*/{shard_name(scenario_id)}.npz")):
-        method, seed = path.parent.parent.name, int(path.parent.name.removeprefix("seed"))
-        with np.load(path) as data:
-            found[method if seed == -1 else f"{method}/seed{seed}"] = {k: data[k] for k in data.files}
-    if not found:
-        raise ValueError(f"no trajectories of scenario {scenario_id!r} under {root}")
-    return found
+from aquajepa.atomic import atomic_write
+from aquajepa.benchmark.scenes import scene_of, study_scene
+from aquajepa.facts import CONTROL_DT, SUCCESS_RADIUS, TRAINING_SEEDS
 
 
 def _draw_obstacles(ax, obstacles) -> None:
@@ -55,21 +39,15 @@ def plot_scenario(results_dir: str | Path, scenario_id: str, path: str | Path) -
     import matplotlib.pyplot as plt
     from matplotlib.patches import Circle
 
-    from aquajepa.sim import Scenario, build_layout
-
-    trajectories = scenario_trajectories(results_dir, scenario_id)
-    first = next(iter(trajectories.values()))
-    scenario = Scenario.from_dict(json.loads(str(first["scenario_json"])))
-    layout = build_layout(scenario.layout, scenario.seed)
+    scene = study_scene(results_dir, scenario_id)
     fig, ax = plt.subplots(figsize=(6.5, 5.5))
-    _draw_obstacles(ax, layout.obstacles)
-    goal = first["goal"]
+    _draw_obstacles(ax, scene.obstacles)
+    goal = scene.goal
     ax.add_patch(Circle(goal[:2], SUCCESS_RADIUS, fill=False, ls="--", color="tab:green", zorder=3,
                         label=f"success radius {SUCCESS_RADIUS:g} m"))
     ax.plot(*goal[:2], marker="*", ms=14, color="tab:green", zorder=4, ls="none", label="goal")
-    start = first["position"][0]
-    ax.plot(*start[:2], marker="o", ms=7, color="k", zorder=4, ls="none", label="start")
-    for label, traj in trajectories.items():
+    ax.plot(*scene.start[:2], marker="o", ms=7, color="k", zorder=4, ls="none", label="start")
+    for label, traj in scene.episodes.items():
         final = float(traj["distance"][-1])
         ax.plot(traj["position"][:, 0], traj["position"][:, 1], lw=1.6, zorder=5,
                 label=f"{label} ({final:.2f} m{', hit' if traj['collision'].any() else ''})")
@@ -84,7 +62,7 @@ def plot_scenario(results_dir: str | Path, scenario_id: str, path: str | Path) -
     suffix = path.suffix.lower().lstrip(".") or "png"
     if suffix not in ("png", "pdf", "svg"):
         raise ValueError(f"plot path {path} must end in .png, .pdf or .svg")
-    _atomic_write(path, lambda tmp: fig.savefig(tmp, format=suffix, dpi=150))
+    atomic_write(path, lambda tmp: fig.savefig(tmp, format=suffix, dpi=150))
     plt.close(fig)
     return path
 
@@ -130,15 +108,12 @@ def write_episode_video(frames: list[dict[str, np.ndarray]], trajectory: dict[st
     from matplotlib.patches import Circle
     from PIL import Image
 
-    from aquajepa.sim import Scenario, build_layout
-
     if not frames:
         raise ValueError("no frames to write")
     path = Path(path)
     if path.suffix.lower() != ".gif":
         raise ValueError(f"video path {path} must end in .gif")
-    scenario = Scenario.from_dict(json.loads(str(trajectory["scenario_json"])))
-    layout = build_layout(scenario.layout, scenario.seed)
+    scene = scene_of({"episode": trajectory})
     positions, goal = trajectory["position"], trajectory["goal"]
     images = []
     fig, axes = plt.subplots(1, 3, figsize=(10.5, 3.4))
@@ -152,10 +127,10 @@ def write_episode_video(frames: list[dict[str, np.ndarray]], trajectory: dict[st
         for ax in axes[:2]:
             ax.set_xticks([])
             ax.set_yticks([])
-        _draw_obstacles(axes[2], layout.obstacles)
+        _draw_obstacles(axes[2], scene.obstacles)
         axes[2].add_patch(Circle(goal[:2], SUCCESS_RADIUS, fill=False, ls="--", color="tab:green"))
         axes[2].plot(positions[:, 0], positions[:, 1], color="0.8", lw=1)
-        upto = positions[: int(round(frame["time"] / 0.1)) + 1]
+        upto = positions[: int(round(frame["time"] / CONTROL_DT)) + 1]
         axes[2].plot(upto[:, 0], upto[:, 1], color="tab:blue", lw=1.6)
         axes[2].plot(*frame["position"][:2], marker="o", color="tab:blue")
         axes[2].plot(*goal[:2], marker="*", ms=12, color="tab:green")
@@ -165,7 +140,7 @@ def write_episode_video(frames: list[dict[str, np.ndarray]], trajectory: dict[st
         fig.canvas.draw()
         images.append(Image.fromarray(np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()))
     plt.close(fig)
-    _atomic_write(path, lambda tmp: images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:],
+    atomic_write(path, lambda tmp: images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:],
                                                    duration=int(1000 / fps), loop=0))
     return path
 
@@ -175,15 +150,11 @@ def record_episode_video(models_dir: str | Path | None, study: str, method: str,
                          seeds=None) -> Path:
     """Run one episode of one study controller on ``scenario`` and write its GIF (see
     :func:`write_episode_video`). ``seed`` -1 = the ensemble/reactive controller of the study."""
+    from aquajepa.benchmark.runner import DEFAULT_IMAGE_SIZE
+    from aquajepa.benchmark.studies import study_controllers
+    from aquajepa.benchmark.workers import build_controller
     from aquajepa.control.candidates import PrimitiveBasis
-    from aquajepa.evaluation.closed_loop import (
-        DEFAULT_IMAGE_SIZE,
-        TRAINING_SEEDS,
-        build_controller,
-        load_checked_model,
-        run_episodes,
-        study_controllers,
-    )
+    from aquajepa.control.rollout import load_checked_model, run_episodes
     from aquajepa.sim import BatchedUnderwaterEnv, SensorConfig
 
     if Path(path).suffix.lower() != ".gif":

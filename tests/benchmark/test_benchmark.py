@@ -11,9 +11,11 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
+from aquajepa.benchmark.plots import plot_scenario, record_episode_video
+from aquajepa.benchmark.runner import run_study
+from aquajepa.benchmark.shards import RECORD_COLUMNS, load_trajectory
+from aquajepa.benchmark.studies import STUDIES, study_size
 from aquajepa.cli import app
-from aquajepa.evaluation.closed_loop import RECORD_COLUMNS, STUDIES, load_trajectory, run_study, study_size
-from aquajepa.evaluation.trajectory_plot import plot_scenario, record_episode_video
 from aquajepa.models.registry import get
 from aquajepa.models.world_model import WorldModel
 from aquajepa.sim import factorial_scenarios
@@ -163,10 +165,10 @@ def test_study_sizes():
 
 
 def test_killed_run_restarts_where_it_stopped(models_dir, short_scenarios, tmp_path, monkeypatch):
-    from aquajepa.evaluation import closed_loop
+    from aquajepa.benchmark import shards, workers
 
     out = tmp_path / "killed"
-    real_write = closed_loop.ShardStore.write
+    real_write = shards.ShardStore.write
     calls = []
 
     def dying_write(self, spec, row, trajectory):
@@ -175,18 +177,18 @@ def test_killed_run_restarts_where_it_stopped(models_dir, short_scenarios, tmp_p
             raise KeyboardInterrupt  # killed while finishing the second episode
         real_write(self, spec, row, trajectory)
 
-    monkeypatch.setattr(closed_loop.ShardStore, "write", dying_write)
+    monkeypatch.setattr(shards.ShardStore, "write", dying_write)
     with pytest.raises(KeyboardInterrupt):
         run_study(models_dir, "ensemble", out, scenarios=short_scenarios, methods=["reactive"], seeds=SEEDS,
                   batch_size=1, progress=False)
-    monkeypatch.setattr(closed_loop.ShardStore, "write", real_write)
+    monkeypatch.setattr(shards.ShardStore, "write", real_write)
     shards = sorted((out / "shards" / "reactive" / "seed-1").glob("*.parquet"))
     assert [p.name for p in shards] == [calls[0].replace("/", "__") + ".parquet"]
     assert not (out / "episodes.parquet").exists()
     stamp = shards[0].stat().st_mtime_ns
     ran = []
-    original = closed_loop.run_episodes
-    monkeypatch.setattr(closed_loop, "run_episodes",
+    original = workers.run_episodes
+    monkeypatch.setattr(workers, "run_episodes",
                         lambda c, batch, *a, **k: ran.extend(s.scenario_id for s in batch) or original(c, batch, *a, **k))
     table = run_study(models_dir, "ensemble", out, scenarios=short_scenarios, methods=["reactive"], seeds=SEEDS,
                       batch_size=1, progress=False)
@@ -227,13 +229,10 @@ def test_parallel_workers_give_the_serial_rows(models_dir, short_scenarios, tmp_
 
 
 def test_image_free_controller_skips_rendering_without_changing_its_episodes(models_dir, short_scenarios):
+    from aquajepa.benchmark.studies import ControllerSpec
+    from aquajepa.benchmark.workers import build_controller
     from aquajepa.control.candidates import PrimitiveBasis
-    from aquajepa.evaluation.closed_loop import (
-        ControllerSpec,
-        build_controller,
-        load_checked_model,
-        run_episodes,
-    )
+    from aquajepa.control.rollout import load_checked_model, run_episodes
     from aquajepa.sim import BatchedUnderwaterEnv, SensorConfig
 
     spec = ControllerSpec("state_only", 11, (models_dir / "state_only" / "seed11",))

@@ -1,0 +1,120 @@
+"""Batched, paired, resumable closed-loop studies (SPEC section 7).
+
+Every controller of a study drives the same factorial scenarios; all pending scenarios of one
+controller run in one lockstep batch (:func:`aquajepa.control.rollout.run_episodes`), so model
+inference is batched across episodes. Pairing is structural: a scenario fully defines its world
+(map, pose, current, lighting, dynamics, DVL schedule) and every controller gets the same list.
+Results are stored per episode (:mod:`aquajepa.benchmark.shards`), so a killed study resumes.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from aquajepa.atomic import atomic_write
+from aquajepa.benchmark.plan import plan_batches, scenario_factors
+from aquajepa.benchmark.shards import ShardStore, controller_fingerprint
+from aquajepa.benchmark.studies import ControllerSpec, controller_keys, study_controllers
+from aquajepa.benchmark.workers import build_controller, run_and_store_batch, run_plan_in_workers
+from aquajepa.control.rollout import load_checked_model
+from aquajepa.facts import CONTROL_DT, TRAINING_SEEDS
+from aquajepa.progress import count_bar
+
+DEFAULT_IMAGE_SIZE = (96, 128)  # (H, W) rendered when the models do not say (e.g. reactive only)
+
+
+def _check_manifest(out_dir: Path, manifest: dict[str, Any]) -> None:
+    path = out_dir / "study.json"
+    if path.is_file():
+        existing = json.loads(path.read_text())
+        if existing != manifest:
+            raise ValueError(f"{out_dir} holds a different run ({existing}); asked for {manifest}. "
+                             "Use another --out directory.")
+
+
+def run_study(models_dir: str | Path | None, study: str, out_dir: str | Path, replicates: int = 5,
+              image_size: tuple[int, int] | None = None, scenarios: Sequence | None = None,
+              methods: Sequence[str] | None = None, seeds: Sequence[int] = TRAINING_SEEDS,
+              batch_size: int | None = None, progress: bool = True, torch_threads: int | None = None,
+              workers: int = 1):
+    """Run (or resume) a closed-loop study and return its episode table (pandas DataFrame).
+
+    Args:
+        models_dir: directory with ``<method>/seed<S>/`` checkpoint dirs.
+        study: ``"ensemble"`` (3-seed ensembles, seed -1) or ``"seedwise"`` (one checkpoint per seed).
+        out_dir: results directory (layout in :mod:`aquajepa.benchmark.shards`).
+        replicates: replicates of the 24-cell factorial design (ignored if ``scenarios`` is given).
+        image_size: (H, W) rendered by the simulator; default the models' size, or 96x128.
+        scenarios: override the factorial scenarios (factorial ids required), e.g. shortened ones.
+        methods: run only these controllers of the study.
+        seeds: training seeds (default 11, 22, 33).
+        batch_size: environments per lockstep batch (default: all scenarios); batches are fixed chunks
+            of ``scenarios`` and the unit of recomputation on resume.
+        progress: show a rich progress bar.
+        torch_threads: ``torch.set_num_threads`` for inference (default: leave as is; 1 per worker
+            process when ``workers > 1``).
+        workers: processes running (controller, batch) units in parallel (spawned, each with its own
+            simulator and models). A unit's rows do not depend on which process ran it, so the
+            results equal a serial run with the same ``batch_size`` and torch threads per process.
+
+    Bad input (unknown study or method, missing models dir/checkpoints, a checkpoint that cannot
+    drive the planner, a conflicting ``out_dir``) raises ValueError before anything is written.
+    """
+    import torch
+
+    from aquajepa.control.candidates import PrimitiveBasis
+    from aquajepa.sim import SensorConfig, factorial_scenarios
+
+    specs = study_controllers(models_dir, study, seeds, methods)
+    if batch_size is not None and batch_size < 1:
+        raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+    if int(workers) < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+    scenarios = list(scenarios) if scenarios is not None else factorial_scenarios(replicates)
+    if not scenarios:
+        raise ValueError("no scenarios to run")
+    ids = [s.scenario_id for s in scenarios]
+    if len(set(ids)) != len(ids):
+        raise ValueError("scenario ids must be unique")
+    factors = {s.scenario_id: scenario_factors(s) for s in scenarios}
+    if torch_threads is not None:
+        torch.set_num_threads(int(torch_threads))
+    models = {c: load_checked_model(c, s.method) for s in specs for c in s.checkpoints}
+    sizes = {tuple(m.image_size) for m in models.values()}
+    if image_size is None:
+        image_size = sizes.pop() if len(sizes) == 1 else DEFAULT_IMAGE_SIZE
+    image_size = (int(image_size[0]), int(image_size[1]))
+    out_dir = Path(out_dir)
+    manifest = {"study": study, "image_size": list(image_size), "scenario_ids": ids}
+    _check_manifest(out_dir, manifest)
+    store = ShardStore(out_dir)
+    fingerprints = {spec: controller_fingerprint(spec) for spec in specs}
+    for spec, fingerprint in fingerprints.items():
+        store.check_controller(spec, fingerprint)
+    sensors = SensorConfig(image_height=image_size[0], image_width=image_size[1])
+    basis = PrimitiveBasis.from_allocation()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    atomic_write(out_dir / "study.json", lambda tmp: tmp.write_text(json.dumps(manifest, indent=1)))
+    for spec, fingerprint in fingerprints.items():
+        store.write_controller(spec, fingerprint)
+
+    # Only missing shards are written; see plan_batches for why a chunk is rerun whole.
+    plan = plan_batches(specs, scenarios, batch_size, store.is_done)
+    total = sum(int(round(batch[0].duration / CONTROL_DT)) for _, batch in plan)
+    with count_bar("{task.description}", enabled=progress) as bar:
+        task = bar.add_task(f"{study} study", total=max(total, 1))
+        if int(workers) > 1 and len(plan) > 1:
+            run_plan_in_workers(plan, int(workers), torch_threads, study, factors, sensors, out_dir,
+                                lambda steps: bar.advance(task, steps))
+        else:
+            for spec, batch in plan:
+                bar.update(task, description=f"{study}: {spec.label} x {len(batch)}")
+                controller = build_controller(spec, models, basis)
+                run_and_store_batch(controller, spec, batch, sensors, store, study, factors,
+                                    on_step=lambda: bar.advance(task))
+    table = store.rows([ControllerSpec(m, s) for m, s in controller_keys(study, seeds)], ids)
+    atomic_write(out_dir / "episodes.parquet", lambda tmp: table.to_parquet(tmp, index=False))
+    return table

@@ -1,0 +1,104 @@
+"""Running (controller, batch) units of a study: in this process or in spawned worker processes."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from aquajepa.benchmark.shards import ShardStore
+from aquajepa.benchmark.studies import REACTIVE, ControllerSpec
+from aquajepa.control.rollout import Controller, load_checked_model, run_episodes
+
+PROGRESS_EVERY = 10  # steps a worker batches into one progress message
+
+
+def build_controller(spec: ControllerSpec, models: dict[Path, Any], basis) -> Controller:
+    """The runnable controller of ``spec`` from already loaded (checked) models."""
+    from aquajepa.control.planner import EnsemblePredictor
+    from aquajepa.control.rollout import PlannerController, ReactiveController
+
+    if spec.method == REACTIVE:
+        return ReactiveController(basis)
+    return PlannerController(EnsemblePredictor([models[c] for c in spec.checkpoints]), basis)
+
+
+def run_and_store_batch(controller: Controller, spec: ControllerSpec, batch: Sequence, sensors, store: ShardStore,
+                        study: str, factors: dict[str, dict[str, Any]],
+                        on_step: Callable[[], None] | None = None) -> None:
+    """Run one (controller, batch) unit and write the shards of its episodes that are not done yet."""
+    for result in run_episodes(controller, batch, sensors, on_step=on_step, skip_unused_images=True):
+        sid = result.scenario.scenario_id
+        if store.is_done(spec, sid):
+            continue
+        row = {"study": study, "method": spec.method, "seed": spec.seed, "scenario_id": sid,
+               **factors[sid], **result.metrics}
+        store.write(spec, row, result.trajectory)
+
+
+def _worker_unit(spec: ControllerSpec, batch: Sequence, threads: int, study: str,
+                 factors: dict[str, dict[str, Any]], sensors, out_dir: Path, queue) -> int:
+    """One (controller, batch) unit inside a worker process: load, run, write its shards.
+
+    Returns the number of episodes it ran; progress (steps) goes to ``queue`` in blocks of PROGRESS_EVERY.
+    """
+    import torch
+
+    from aquajepa.control.candidates import PrimitiveBasis
+
+    torch.set_num_threads(threads)
+    models = {c: load_checked_model(c, spec.method) for c in spec.checkpoints}
+    controller = build_controller(spec, models, PrimitiveBasis.from_allocation())
+    pending = [0]
+
+    def on_step() -> None:
+        pending[0] += 1
+        if pending[0] == PROGRESS_EVERY:
+            queue.put(pending[0])
+            pending[0] = 0
+
+    run_and_store_batch(controller, spec, batch, sensors, ShardStore(out_dir), study, factors, on_step)
+    if pending[0]:
+        queue.put(pending[0])
+    return len(batch)
+
+
+def run_plan_in_workers(plan: Sequence, workers: int, torch_threads: int | None, study: str,
+                        factors: dict[str, dict[str, Any]], sensors, out_dir: Path,
+                        advance: Callable[[int], None]) -> None:
+    """Run the (controller, batch) units of ``plan`` in ``workers`` spawned processes, in plan order.
+
+    Each unit is whole (same environments, same inference batch) wherever it runs, so the rows
+    equal a serial run's. The first failing unit cancels the rest and its error is raised.
+    """
+    import multiprocessing
+    import queue as queue_module
+    from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
+
+    context = multiprocessing.get_context("spawn")  # no forked copy of torch/OpenGL state
+    threads = int(torch_threads) if torch_threads is not None else 1
+    with context.Manager() as manager, ProcessPoolExecutor(min(workers, len(plan)), mp_context=context) as pool:
+        progress = manager.Queue()
+        futures = [pool.submit(_worker_unit, spec, list(batch), threads, study,
+                               {s.scenario_id: factors[s.scenario_id] for s in batch}, sensors, out_dir, progress)
+                   for spec, batch in plan]
+
+        def drain() -> None:
+            while True:
+                try:
+                    advance(progress.get_nowait())
+                except queue_module.Empty:
+                    return
+
+        try:
+            pending = set(futures)
+            while pending:
+                done, pending = wait(pending, timeout=0.5, return_when=FIRST_EXCEPTION)
+                drain()
+                for future in done:
+                    future.result()  # re-raise a worker's error here
+        except BaseException:
+            for future in futures:
+                future.cancel()
+            raise
+        drain()
