@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -88,10 +90,16 @@ def _message(ts, stream: str, stamp: float, value, ros1: bool):
 
 
 def write_bag(path: Path, ros1: bool, duration: float = 2.0, omit: tuple[str, ...] = (),
-              gap: tuple[str, float, float] | None = None, seed: int = 0) -> dict:
+              gap: tuple[str, float, float] | None = None, seed: int = 0,
+              header_time: Callable[[str, int, float], float] | None = None,
+              edit: Callable[[str, int, Any], Any] | None = None) -> dict:
     """Write a real bag of every Stonefish BlueROV2 stream; returns {stream: (stamps, values)}.
 
     ``gap`` = (stream, start, end) drops that stream's messages in [start, end) s after the bag start.
+    ``header_time(stream, i, t)`` gives the header stamp (s after the bag start) of message ``i``
+    recorded at ``t`` (a faulty sensor clock; the record time, i.e. the arrival order, stays ``t``).
+    ``edit(stream, i, value)`` returns the payload to write instead of ``value`` (a faulty reading).
+    The returned stamps are the header stamps.
     """
     from rosbags.rosbag1 import Writer as Writer1
     from rosbags.rosbag2 import Writer as Writer2
@@ -113,10 +121,13 @@ def write_bag(path: Path, ros1: bool, duration: float = 2.0, omit: tuple[str, ..
                 if gap and gap[0] == stream and gap[1] <= rel < gap[2]:
                     continue
                 value = _values(stream, i, rng)
-                msg = _message(ts, stream, BAG_T0 + rel, value, ros1)
+                if edit is not None:
+                    value = edit(stream, i, value)
+                stamp = BAG_T0 + (rel if header_time is None else header_time(stream, i, rel))
+                msg = _message(ts, stream, stamp, value, ros1)
                 raw = ts.serialize_ros1(msg, TYPES[stream]) if ros1 else ts.serialize_cdr(msg, TYPES[stream])
                 writer.write(conn, int(round((BAG_T0 + rel) * 1e9)) + 1000, raw)
-                stamps.append(BAG_T0 + rel)
+                stamps.append(stamp)
                 values.append(value)
             expected[stream] = (np.asarray(stamps), values)
     return expected

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import re
 
 import numpy as np
 import pytest
@@ -139,11 +140,13 @@ def test_import_bag_cli(tmp_path, bag_writer):
     store = EpisodeStore.open(tmp_path / "s")
     assert sorted(store.finished_ids()) == ["b0", "b1", "b2"]
     assert {len(v) for v in store.manifest["splits"].values()} == {1}
-    # Importing the same bags again skips them; a missing bag fails with a non-zero exit.
+    # Importing the same bags again skips them; a missing bag or --name for two bags fails with exit 2.
     again = runner.invoke(app, ["data", "import-bag", str(bags[0]), "--out", str(tmp_path / "s")])
     assert again.exit_code == 0 and "imported 0 episode(s)" in again.output
     missing = runner.invoke(app, ["data", "import-bag", str(tmp_path / "nope.bag"), "--out", str(tmp_path / "s")])
-    assert missing.exit_code != 0
+    _one_line_exit_2(missing, r"nope\.bag: no such bag")
+    named = runner.invoke(app, ["data", "import-bag", *map(str, bags[:2]), "--name", "x", "--out", str(tmp_path / "s")])
+    _one_line_exit_2(named, r"--name names one bag, got 2 bags")
 
 
 def test_command_out_of_range_and_wrong_type_fail_closed(tmp_path, bag_writer):
@@ -158,3 +161,128 @@ def test_command_out_of_range_and_wrong_type_fail_closed(tmp_path, bag_writer):
     with pytest.raises(BagImportError, match=r"'/bluerov2/pressure' \(sensor_msgs/msg/FluidPressure\)"):
         import_bags([bag], tmp_path / "store", swapped)
     assert not (tmp_path / "store").exists()
+
+
+def _one_line_exit_2(result, pattern):
+    """The CLI refused with exit 2 and a single line matching ``pattern`` (no traceback)."""
+    lines = result.output.strip().splitlines()
+    assert result.exit_code == 2, result.output
+    assert len(lines) == 1 and re.search(pattern, lines[0]), result.output
+
+
+def test_stamps_must_not_go_back_in_arrival_order(tmp_path, bag_writer):
+    runner = CliRunner()
+    # Equal consecutive stamps are allowed: IMU message 10 repeats the stamp of message 9 (0.181 s);
+    # the tick at 0.207 s holds the one that arrived last.
+    tied = tmp_path / "tied"
+    written = bag_writer(tied, ros1=False, header_time=lambda s, i, t: t - 0.02 if (s, i) == ("imu", 10) else t)
+    assert import_bags([tied], tmp_path / "tied_store", _flu_map()) == ["tied"]
+    ep = EpisodeStore.open(tmp_path / "tied_store").read_episode("tied")
+    np.testing.assert_allclose(ep.proprio[2, 3:6], written["imu"][1][10]["gyro"], rtol=1e-6)
+
+    # The IMU clock jumps back 0.3 s at 1 s (record times stay in order): refused, not sorted.
+    jump = tmp_path / "jump.bag"
+    bag_writer(jump, ros1=True, header_time=lambda s, i, t: t - 0.3 if s == "imu" and t >= 1.0 else t)
+    result = runner.invoke(app, ["data", "import-bag", str(jump), "--out", str(tmp_path / "s")])
+    _one_line_exit_2(result, r"jump\.bag: topic '/bluerov2/imu' \(imu\): stamp goes back 0\.280 s at t=1\.001 s "
+                             r"\(message 50 on the topic, stamp 1700000000\.701 after 1700000000\.981\); stamps must "
+                             r"not decrease in arrival order")
+    assert not (tmp_path / "s").exists()
+
+    # The whole clock restarts at 1.03 s: the first topic to go back (by arrival) is named; the
+    # command topic has no header (bag time is used), so 6 other topics go back.
+    reset = tmp_path / "reset"
+    bag_writer(reset, ros1=False, header_time=lambda s, i, t: t - 1.03 if t >= 1.03 else t)
+    with pytest.raises(BagImportError, match=r"topic '/bluerov2/imu' \(imu\): stamp goes back 1\.010 s at "
+                                             r"t=1\.041 s \(message 52 on the topic.*; 6 other topic\(s\) go back too"):
+        import_bags([reset], tmp_path / "s", _flu_map())
+    assert not (tmp_path / "s").exists()
+
+
+def _set(stream, index, field, value):
+    """``edit`` hook for :func:`write_bag`: message ``index`` of ``stream`` gets ``field`` = ``value``."""
+    def edit(s, i, payload):
+        if (s, i) != (stream, index):
+            return payload
+        if field is None:
+            return value
+        payload = dict(payload)
+        payload[field] = value
+        return payload
+    return edit
+
+
+def test_non_unit_quaternions_are_rejected(tmp_path, bag_writer):
+    written = bag_writer(tmp_path / "probe", ros1=False)
+    q30 = written["imu"][1][30]["quat"]
+    # Within | |q| - 1 | <= 1e-3 the attitude is accepted (float round-off of a unit quaternion).
+    near = tmp_path / "near"
+    bag_writer(near, ros1=False, edit=_set("imu", 30, "quat", q30 * (1 + 5e-4)))
+    assert import_bags([near], tmp_path / "near_store", _flu_map()) == ["near"]
+    cases = [("zero", "imu", 30, np.zeros(4), r"'/bluerov2/imu' \(sensor_msgs/msg/Imu\) as imu at t=0\.601 s "
+              r"\(message 30 on the topic, stamp 1700000000\.601\): orientation quaternion \(w, x, y, z\) = "
+              r"\(0\.0, 0\.0, 0\.0, 0\.0\) has norm 0\.000000, not 1 within 0\.001"),
+             ("long", "imu", 30, q30 * 1.002, r"'/bluerov2/imu' .* at t=0\.601 s .*has norm 1\.002000, not 1"),
+             ("odo", "odometry", 12, np.zeros(4), r"'/bluerov2/odometry' \(nav_msgs/msg/Odometry\) as odometry at "
+              r"t=0\.600 s \(message 12 on the topic.*pose\.pose\.orientation quaternion .* has norm 0\.000000")]
+    for name, stream, index, quat, pattern in cases:
+        bag = tmp_path / name
+        bag_writer(bag, ros1=False, edit=_set(stream, index, "quat", quat))
+        with pytest.raises(BagImportError, match=pattern):
+            import_bags([bag], tmp_path / "store", _flu_map())
+    assert not (tmp_path / "store").exists()
+
+
+@pytest.mark.parametrize("stream,index,field,value,pattern", [
+    ("imu", 30, "gyro", np.array([0.1, np.nan, 0.2]),
+     r"'/bluerov2/imu' \(sensor_msgs/msg/Imu\) as imu at t=0\.601 s .*: angular_velocity\.y is nan \(not finite\)"),
+    ("pressure", 6, None, np.inf, r"'/bluerov2/pressure' .* as pressure at t=0\.605 s .*: fluid_pressure is inf"),
+    ("command", 6, None, np.array([0, 0, 0, np.nan, 0, 0, 0, 0]),
+     r"'/bluerov2/setpoint/pwm' .* as command at t=0\.600 s .*: data\[3\] is nan"),
+    ("odometry", 12, "position", np.array([1.0, -np.inf, 0.0]),
+     r"'/bluerov2/odometry' .* at t=0\.600 s .*: pose\.pose\.position\.y is -inf"),
+], ids=["imu", "pressure", "command", "odometry"])
+def test_non_finite_values_name_topic_field_and_time(tmp_path, bag_writer, stream, index, field, value, pattern):
+    bag = tmp_path / "bad.bag"
+    bag_writer(bag, ros1=True, edit=_set(stream, index, field, value))
+    result = CliRunner().invoke(app, ["data", "import-bag", str(bag), "--out", str(tmp_path / "s")])
+    _one_line_exit_2(result, r"bad\.bag: topic " + pattern)
+    assert not (tmp_path / "s").exists()
+
+
+def test_different_bag_under_a_stored_episode_name_is_refused(tmp_path, bag_writer):
+    import json
+
+    first, other = tmp_path / "a" / "run", tmp_path / "b" / "run"
+    bag_writer(first, ros1=False, seed=0)
+    bag_writer(other, ros1=False, seed=1)
+    runner = CliRunner()
+    store_path = tmp_path / "s"
+
+    def run(*args):
+        return runner.invoke(app, ["data", "import-bag", *map(str, args), "--out", str(store_path)])
+
+    assert "imported 1 episode(s): run" in run(first).output
+    episode_meta = store_path / "episodes" / "run" / "zarr.json"
+    manifest, meta_before = (store_path / "manifest.json").read_text(), episode_meta.read_text()
+    again = run(first)  # the same bag again: skipped, idempotent
+    assert again.exit_code == 0 and "imported 0 episode(s)" in again.output
+
+    refused = run(other)
+    digest = r"sha256:[0-9a-f]{64}"
+    _one_line_exit_2(refused, rf"{re.escape(str(other))}: episode 'run' in .* was imported from a different bag "
+                              rf"\(({digest}), this bag ({digest})\); import this bag under another name "
+                              r"\(--name NEW\) or into another --out, or delete .*episodes/run to replace it")
+    stored, new = re.search(rf"\(({digest}), this bag ({digest})\)", refused.output).groups()
+    assert stored != new and EpisodeStore.open(store_path).episode_attrs("run")["bag_digest"] == stored
+    assert (store_path / "manifest.json").read_text() == manifest and episode_meta.read_text() == meta_before
+    renamed = run(other, "--name", "run_b")
+    assert renamed.exit_code == 0 and "imported 1 episode(s): run_b" in renamed.output
+    assert EpisodeStore.open(store_path).validate() == []
+
+    # An episode imported before digests were recorded is compared by its array checksums.
+    meta = json.loads(episode_meta.read_text())
+    del meta["attributes"]["bag_digest"]
+    episode_meta.write_text(json.dumps(meta))
+    assert "imported 0 episode(s)" in run(first).output
+    _one_line_exit_2(run(other), r"episode 'run' .* different bag \(other content, this bag sha256:")

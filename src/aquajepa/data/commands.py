@@ -132,14 +132,22 @@ def register(app: typer.Typer) -> None:
         split: str | None = typer.Option(None, "--split", help="train/val/test for all bags (default 80/10/10)."),
         episode_duration: float | None = typer.Option(None, "--episode-duration", help="Cut bags into episodes of s."),
         seed: int = typer.Option(0, "--seed", help="Seed of the split assignment."),
+        name: str | None = typer.Option(None, "--name", help="Episode name of the (single) bag "
+                                        "[default: the bag's file name]."),
     ) -> None:
-        """Import bags into the episode schema, resampled to 10 Hz; fails closed naming topic and time."""
+        """Import bags into the episode schema, resampled to 10 Hz; fails closed naming topic and time.
+
+        Exit 2 (one line, nothing written) for a bag, topic map or store that cannot be imported.
+        """
         from aquajepa.data.rosbag import import_bags, load_topic_map
         from aquajepa.data.store import StoreError
 
+        if name is not None and len(bags) != 1:
+            _fail(f"--name names one bag, got {len(bags)} bags", 2)
         try:
             topic_map = load_topic_map(topics, tolerance_s=tolerance)
-            written = import_bags(bags, out, topic_map, split=split, seed=seed, episode_duration=episode_duration)
+            written = import_bags(bags, out, topic_map, split=split, seed=seed, episode_duration=episode_duration,
+                                  names=None if name is None else [name])
         except (StoreError, ValueError, OSError) as exc:
-            _fail(str(exc))
+            _fail(" ".join(str(exc).split()), 2)
         typer.echo(f"{out}: imported {len(written)} episode(s): {', '.join(written) or '-'}")

@@ -3,28 +3,39 @@
 Each required topic is read, converted to schema units and frames, and resampled onto a 10 Hz
 tick grid by zero-order hold: at tick ``t`` a stream takes its newest message stamped at or
 before ``t``, so observations stay causal. The tick grid spans the time every required topic
-covers. Fail-closed: a missing required topic, a message older than the tolerance at a tick,
-or a gap between consecutive messages longer than the tolerance raises :class:`BagImportError`
-naming the topic and the time; nothing is written.
+covers. Fail-closed: a missing required topic, a stamp that goes back in arrival order, a
+non-finite value, a non-unit attitude quaternion, a message older than the tolerance at a tick,
+a gap between consecutive messages longer than the tolerance, or a different bag under an
+episode name the store already holds raises :class:`BagImportError` naming the bag, the topic
+and the time; nothing is written.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import importlib.resources
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from aquajepa.data.schema import STREAMS, Episode, EpisodeRejected, validate_episode
 
+if TYPE_CHECKING:
+    from aquajepa.data.store import EpisodeStore
+
 TOPIC_MAP_FORMAT = "aquajepa-topic-map/1"
 DEFAULT_TOPIC_MAP = "stonefish_bluerov2.yaml"
 REQUIRED_STREAMS = ("camera", "sonar", "imu", "dvl", "altitude", "pressure", "command")
 OPTIONAL_STREAMS = ("odometry",)
+# An attitude quaternion is accepted when | |q| - 1 | <= this (float32 round-off of a unit
+# quaternion is ~1e-7; an all-zero or unnormalised quaternion is a sensor fault, not an attitude).
+QUATERNION_NORM_TOLERANCE = 1e-3
+# Episode attribute holding the digest of the messages an episode was imported from.
+BAG_DIGEST_ATTR = "bag_digest"
 
 # stonefish_ros/msg/DVL and DVLBeam as published by stonefish_ros (registered when a bag carries
 # no definitions, e.g. ROS 2 bags written before definitions were embedded).
@@ -191,6 +202,9 @@ def _sonar_polar(msg: Any, settings: Mapping[str, Any]) -> np.ndarray:
         image = image.mean(axis=2, keepdims=True)
     scale = {np.dtype(np.uint8): 255.0, np.dtype(np.uint16): 65535.0}.get(image.dtype, 1.0)
     polar = image[..., 0].astype(np.float32) / np.float32(scale)
+    if not np.isfinite(polar).all():  # 32FC1 images can carry NaN/Inf; clipping would keep NaN
+        row, column = np.argwhere(~np.isfinite(polar))[0]
+        raise ValueError(f"image pixel (row {row}, column {column}) is {polar[row, column]} (not finite)")
     if settings.get("near_range", "first_row") == "last_row":
         polar = polar[::-1] if settings.get("layout", "bins_by_beams") == "bins_by_beams" else polar[:, ::-1]
     if settings.get("layout", "bins_by_beams") == "bins_by_beams":
@@ -198,9 +212,40 @@ def _sonar_polar(msg: Any, settings: Mapping[str, Any]) -> np.ndarray:
     return np.ascontiguousarray(np.clip(polar, 0.0, 1.0))
 
 
+def _require_finite(values: np.ndarray, fields: Sequence[str]) -> None:
+    """Raise ``ValueError`` naming the first non-finite entry of ``values`` (labelled by ``fields``)."""
+    bad = np.flatnonzero(~np.isfinite(values))
+    if bad.size:
+        raise ValueError(f"{fields[bad[0]]} is {values[bad[0]]} (not finite)")
+
+
+def _require_unit_quaternion(q_wxyz: np.ndarray, field: str, hint: str = "") -> None:
+    """Raise ``ValueError`` unless | |q| - 1 | <= :data:`QUATERNION_NORM_TOLERANCE`."""
+    norm = float(np.linalg.norm(q_wxyz))
+    if not abs(norm - 1.0) <= QUATERNION_NORM_TOLERANCE:
+        raise ValueError(f"{field} quaternion (w, x, y, z) = {tuple(float(v) for v in q_wxyz)} has norm {norm:.6f}, "
+                         f"not 1 within {QUATERNION_NORM_TOLERANCE}{hint}")
+
+
+def _xyz(prefix: str) -> list[str]:
+    return [f"{prefix}.{axis}" for axis in "xyz"]
+
+
+IMU_RATE_FIELDS = (*_xyz("angular_velocity"), *_xyz("linear_acceleration"))
+ODOMETRY_FIELDS = (*_xyz("pose.pose.position"), *(f"pose.pose.orientation.{c}" for c in "wxyz"),
+                   *_xyz("twist.twist.linear"), *_xyz("twist.twist.angular"))
+
+
 def _imu(msg: Any, _: Mapping[str, Any]) -> np.ndarray:
     o, w, a = msg.orientation, msg.angular_velocity, msg.linear_acceleration
-    return np.array([w.x, w.y, w.z, a.x, a.y, a.z, o.w, o.x, o.y, o.z])
+    values = np.array([w.x, w.y, w.z, a.x, a.y, a.z, o.w, o.x, o.y, o.z], float)
+    _require_finite(values[:6], IMU_RATE_FIELDS)
+    # An IMU without an orientation estimate says so with covariance -1 (sensor_msgs/Imu) and sends
+    # zeros or NaN; the unit check below refuses either (NaN fails the comparison), naming the cause.
+    no_estimate = np.size(msg.orientation_covariance) and msg.orientation_covariance[0] == -1
+    _require_unit_quaternion(values[6:10], "orientation", " (orientation_covariance[0] = -1: the IMU publishes "
+                             "no orientation, which the schema needs)" if no_estimate else "")
+    return values
 
 
 def _dvl(msg: Any, _: Mapping[str, Any]) -> np.ndarray:
@@ -225,13 +270,16 @@ def _range(msg: Any, _: Mapping[str, Any]) -> np.ndarray:
 
 
 def _pressure(msg: Any, settings: Mapping[str, Any]) -> np.ndarray:
-    return np.array([float(msg.fluid_pressure) - float(settings.get("offset_pa", 0.0))])
+    pressure = np.array([float(msg.fluid_pressure)])
+    _require_finite(pressure, ("fluid_pressure",))
+    return pressure - float(settings.get("offset_pa", 0.0))
 
 
 def _command(msg: Any, settings: Mapping[str, Any]) -> np.ndarray:
     data = np.asarray(msg.data, float)
     if data.shape != (8,):
         raise ValueError(f"command message has {data.size} values, expected 8")
+    _require_finite(data, [f"data[{j}]" for j in range(8)])
     order = np.asarray(settings.get("order", list(range(8))))
     return (data[order] - float(settings.get("offset", 0.0))) / float(settings.get("scale", 1.0))
 
@@ -239,7 +287,10 @@ def _command(msg: Any, settings: Mapping[str, Any]) -> np.ndarray:
 def _odometry(msg: Any, _: Mapping[str, Any]) -> np.ndarray:
     p, o = msg.pose.pose.position, msg.pose.pose.orientation
     v, w = msg.twist.twist.linear, msg.twist.twist.angular
-    return np.array([p.x, p.y, p.z, o.w, o.x, o.y, o.z, v.x, v.y, v.z, w.x, w.y, w.z])
+    values = np.array([p.x, p.y, p.z, o.w, o.x, o.y, o.z, v.x, v.y, v.z, w.x, w.y, w.z], float)
+    _require_finite(values, ODOMETRY_FIELDS)
+    _require_unit_quaternion(values[3:7], "pose.pose.orientation")
+    return values
 
 
 DECODERS = {"camera": _camera_rgb, "sonar": _sonar_polar, "imu": _imu, "dvl": _dvl, "altitude": _range,
@@ -248,15 +299,68 @@ DECODERS = {"camera": _camera_rgb, "sonar": _sonar_polar, "imu": _imu, "dvl": _d
 
 @dataclasses.dataclass
 class StreamSamples:
-    """All decoded messages of one stream, sorted by stamp: ``stamps`` (N,) s, ``values`` (N, ...)."""
+    """All decoded messages of one stream in arrival order (stamps never decrease).
+
+    ``stamps`` (N,) s (header or bag time, see the topic map), ``values`` (N, ...) decoded values.
+    """
 
     topic: str
     stamps: np.ndarray
     values: np.ndarray
 
 
-def read_bag_streams(bag: str | os.PathLike[str], topic_map: TopicMap) -> dict[str, StreamSamples]:
-    """Decode every mapped topic of ``bag`` (a ROS 1 ``.bag`` file or a ROS 2 bag directory)."""
+@dataclasses.dataclass
+class BagContents:
+    """What an import takes from one bag: decoded ``streams`` and the ``digest`` of their messages.
+
+    ``digest`` is ``"sha256:<hex>"`` over every message of the mapped topics in bag order (topic,
+    type, record time in ns, serialized bytes): the same recording gives the same digest however
+    it is stored (ROS 2 sqlite3 or mcap, a re-indexed ROS 1 bag), a different one a different digest.
+    """
+
+    streams: dict[str, StreamSamples]
+    digest: str
+
+
+@dataclasses.dataclass
+class _Collected:
+    """Decoded messages of one stream as they arrive: stamps (s), record times (ns), values."""
+
+    stamps: list[float] = dataclasses.field(default_factory=list)
+    record_ns: list[int] = dataclasses.field(default_factory=list)
+    values: list[np.ndarray] = dataclasses.field(default_factory=list)
+
+
+def _first_backward_stamp(bag: Path, streams: Mapping[str, _Collected], topic_map: TopicMap,
+                          start_ns: int) -> str | None:
+    """Describe the earliest (by arrival) stamp that goes back on its topic, or None.
+
+    Equal consecutive stamps are allowed (a coarse sensor clock); the hold then uses the message
+    that arrived last. A decrease is a clock jump or reset: sorting would shift the stream in
+    time against the others, so the import refuses it.
+    """
+    found = []
+    for name, got in streams.items():
+        stamps = np.asarray(got.stamps)
+        back = np.flatnonzero(np.diff(stamps) < 0)
+        if back.size:
+            k = int(back[0]) + 1
+            found.append((got.record_ns[k], name, k, stamps[k - 1], stamps[k]))
+    if not found:
+        return None
+    record_ns, name, k, before, after = min(found)
+    others = f"; {len(found) - 1} other topic(s) go back too" if len(found) > 1 else ""
+    return (f"{bag}: topic {topic_map.streams[name]['topic']!r} ({name}): stamp goes back {before - after:.3f} s "
+            f"at t={1e-9 * (record_ns - start_ns):.3f} s (message {k} on the topic, stamp {after:.3f} after "
+            f"{before:.3f}){others}; stamps must not decrease in arrival order (a sensor clock jump or reset?)")
+
+
+def read_bag(bag: str | os.PathLike[str], topic_map: TopicMap) -> BagContents:
+    """Decode every mapped topic of ``bag`` (a ROS 1 ``.bag`` file or a ROS 2 bag directory).
+
+    Messages are taken in arrival order (the bag's record times). Errors name the bag, the topic
+    and the time ``t`` in s since the bag's first record, with the message's index on its topic.
+    """
     from rosbags.highlevel import AnyReader
 
     bag = Path(bag)
@@ -266,10 +370,12 @@ def read_bag_streams(bag: str | os.PathLike[str], topic_map: TopicMap) -> dict[s
     by_topic: dict[str, list[str]] = {}
     for name, settings in topic_map.streams.items():
         by_topic.setdefault(settings["topic"], []).append(name)
-    collected: dict[str, tuple[list[float], list[np.ndarray]]] = {n: ([], []) for n in topic_map.streams}
+    collected = {name: _Collected() for name in topic_map.streams}
+    digest = hashlib.sha256()
     try:
         with AnyReader([bag], default_typestore=stonefish_typestore(ros1)) as reader:
-            span = (1e-9 * reader.start_time, 1e-9 * reader.end_time) if reader.connections else (0.0, 0.0)
+            start_ns = reader.start_time if reader.connections else 0
+            span = (1e-9 * start_ns, 1e-9 * reader.end_time) if reader.connections else (0.0, 0.0)
             present = {c.topic for c in reader.connections}
             for name in REQUIRED_STREAMS:
                 topic = topic_map.streams[name]["topic"]
@@ -278,31 +384,40 @@ def read_bag_streams(bag: str | os.PathLike[str], topic_map: TopicMap) -> dict[s
                                          f"{span[0]:.3f}-{span[1]:.3f} s and has topics {sorted(present)}")
             connections = [c for c in reader.connections if c.topic in by_topic]
             for connection, bag_time_ns, raw in reader.messages(connections=connections):
+                raw = bytes(raw)
+                for part in (connection.topic.encode(), b"\0", connection.msgtype.encode(), b"\0",
+                             bag_time_ns.to_bytes(8, "little", signed=True), len(raw).to_bytes(8, "little"), raw):
+                    digest.update(part)
                 msg = reader.deserialize(raw, connection.msgtype)
                 for name in by_topic[connection.topic]:
-                    settings = topic_map.streams[name]
+                    settings, got = topic_map.streams[name], collected[name]
                     stamp = _stamp(msg, bag_time_ns, settings.get("stamp", "header") == "header")
                     try:
                         value = DECODERS[name](msg, settings)
                     except (ValueError, AttributeError) as exc:  # AttributeError: a type the stream cannot use
-                        raise BagImportError(f"{bag}: topic {connection.topic!r} ({connection.msgtype}) as {name} "
-                                             f"at bag time {stamp:.3f} s: {exc}") from exc
-                    collected[name][0].append(stamp)
-                    collected[name][1].append(value)
+                        raise BagImportError(
+                            f"{bag}: topic {connection.topic!r} ({connection.msgtype}) as {name} at "
+                            f"t={1e-9 * (bag_time_ns - start_ns):.3f} s (message {len(got.stamps)} on the topic, "
+                            f"stamp {stamp:.3f}): {exc}") from exc
+                    got.stamps.append(stamp)
+                    got.record_ns.append(bag_time_ns)
+                    got.values.append(value)
     except BagImportError:
         raise
     except Exception as exc:  # rosbags raises its own reader/serde errors
-        raise BagImportError(f"{bag}: cannot read bag ({type(exc).__name__}: {exc})") from exc
+        detail = " ".join(str(exc).split())  # one line
+        raise BagImportError(f"{bag}: cannot read bag ({type(exc).__name__}: {detail})") from exc
+    collected = {name: got for name, got in collected.items() if got.stamps}
+    backward = _first_backward_stamp(bag, collected, topic_map, start_ns)
+    if backward:
+        raise BagImportError(backward)
     out = {}
-    for name, (stamps, values) in collected.items():
-        if not stamps:
-            continue
-        order = np.argsort(np.asarray(stamps), kind="stable")
-        out[name] = StreamSamples(topic_map.streams[name]["topic"], np.asarray(stamps)[order],
-                                  np.stack([values[i] for i in order]))
-        if name in ("camera", "sonar") and len({v.shape for v in values}) > 1:
-            raise BagImportError(f"{bag}: topic {out[name].topic!r} changes image size within the bag")
-    return out
+    for name, got in collected.items():
+        topic = topic_map.streams[name]["topic"]
+        if name in ("camera", "sonar") and len({v.shape for v in got.values}) > 1:
+            raise BagImportError(f"{bag}: topic {topic!r} changes image size within the bag")
+        out[name] = StreamSamples(topic, np.asarray(got.stamps), np.stack(got.values))
+    return BagContents(out, f"sha256:{digest.hexdigest()}")
 
 
 # ------------------------------------------------------------------------------------ resample
@@ -333,12 +448,13 @@ def hold_indices(stamps: np.ndarray, ticks: np.ndarray, tolerance: float, topic:
 
 
 def streams_to_episodes(streams: Mapping[str, StreamSamples], topic_map: TopicMap, bag_name: str,
-                        episode_duration: float | None = None) -> list[Episode]:
+                        episode_duration: float | None = None, bag_digest: str | None = None) -> list[Episode]:
     """Resample decoded streams onto the tick grid and build validated episodes.
 
     The grid starts at the latest first stamp of the required streams and ends at the earliest
     last stamp; with ``episode_duration`` (s) it is cut into consecutive episodes of that length
-    (a shorter remainder becomes its own episode if it has at least ten ticks).
+    (a shorter remainder becomes its own episode if it has at least ten ticks). ``bag_digest``
+    (:attr:`BagContents.digest`) is recorded in each episode's ``bag_digest`` attribute.
     """
     for name in REQUIRED_STREAMS:
         if name not in streams:
@@ -403,7 +519,8 @@ def streams_to_episodes(streams: Mapping[str, StreamSamples], topic_map: TopicMa
             attrs={"episode_id": eid, "source": "rosbag",
                    "scenario": {"source": "rosbag", "bag": bag_name, "segment": segment,
                                 "time_origin": float(start), "frames": frames},
-                   "topics": {n: s["topic"] for n, s in topic_map.streams.items()}},
+                   "topics": {n: s["topic"] for n, s in topic_map.streams.items()},
+                   **({BAG_DIGEST_ATTR: bag_digest} if bag_digest else {})},
             control_dt=dt,
             stamp_tolerance=tol,
         )
@@ -422,28 +539,69 @@ def bag_episode_name(bag: str | os.PathLike[str]) -> str:
     return "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in name) or "bag"
 
 
+def _check_episode_name(name: str) -> str:
+    if not name or not all(ch.isalnum() or ch in "-_" for ch in name):
+        raise ValueError(f"episode name {name!r} must be non-empty letters, digits, '-' or '_'")
+    return name
+
+
+def _refuse_different_bags(store: EpisodeStore, episodes: Sequence[Episode], sources: Mapping[str, str]) -> None:
+    """Raise :class:`BagImportError` if a stored episode of the same id came from other content.
+
+    The same bag imported again is skipped by the caller. Episodes imported before digests were
+    recorded are compared by their array checksums instead.
+    """
+    from aquajepa.data.store import _checksum
+
+    for episode in episodes:
+        eid = episode.episode_id
+        if not store.has_episode(eid):
+            continue
+        stored = store.episode_attrs(eid)
+        new_digest = episode.attrs.get(BAG_DIGEST_ATTR)
+        if BAG_DIGEST_ATTR in stored:
+            same = stored[BAG_DIGEST_ATTR] == new_digest
+        else:
+            same = stored.get("checksums") == {k: _checksum(np.ascontiguousarray(v)) for k, v in episode.arrays().items()}
+        if not same:
+            raise BagImportError(
+                f"{sources[eid]}: episode {eid!r} in {store.path} was imported from a different bag "
+                f"({stored.get(BAG_DIGEST_ATTR, 'other content')}, this bag {new_digest}); import this bag under "
+                f"another name (--name NEW) or into another --out, or delete {store.episodes_dir / eid} to replace it")
+
+
 def import_bags(bags: Sequence[str | os.PathLike[str]], out: str | os.PathLike[str], topic_map: TopicMap,
-                split: str | None = None, seed: int = 0, episode_duration: float | None = None) -> list[str]:
+                split: str | None = None, seed: int = 0, episode_duration: float | None = None,
+                names: Sequence[str] | None = None) -> list[str]:
     """Import ``bags`` into the store at ``out``; returns the new episode ids.
 
-    All bags are converted and validated before anything is written (fail-closed for the whole
-    call). Episodes go to ``split`` when given, else by the 80/10/10 rule over this call's
-    new episodes. Re-importing into a store made with the same topic map skips stored episodes
-    (they keep their split).
+    Episode ids are ``names`` (one per bag) or the bags' file names (:func:`bag_episode_name`).
+    All bags are converted and validated, and checked against the store, before anything is
+    written (fail-closed for the whole call). Episodes go to ``split`` when given, else by the
+    80/10/10 rule over this call's new episodes. Re-importing the same bag into a store made with
+    the same topic map skips its stored episodes (they keep their split); a different bag under a
+    stored episode id raises :class:`BagImportError`.
     """
     from aquajepa.data.store import SPLITS, EpisodeStore, assign_splits
 
     if split is not None and split not in SPLITS:
         raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
-    names = [bag_episode_name(b) for b in bags]
+    if names is None:
+        names = [bag_episode_name(b) for b in bags]
+    elif len(names) != len(bags):
+        raise ValueError(f"{len(names)} episode name(s) for {len(bags)} bag(s); give one name per bag")
+    names = [_check_episode_name(n) for n in names]
     if len(set(names)) != len(names):
         raise ValueError(f"bags must have distinct names, got {names}")
-    episodes = []
+    episodes, sources = [], {}
     for bag, name in zip(bags, names, strict=True):
-        streams = read_bag_streams(bag, topic_map)
-        episodes.extend(streams_to_episodes(streams, topic_map, name, episode_duration))
+        contents = read_bag(bag, topic_map)
+        converted = streams_to_episodes(contents.streams, topic_map, name, episode_duration, contents.digest)
+        episodes.extend(converted)
+        sources.update({e.episode_id: str(bag) for e in converted})
     config = {"importer": "rosbag", "topic_map": topic_map.to_dict(), "episode_duration": episode_duration}
     store = EpisodeStore.create(out, config, {s: [] for s in SPLITS})
+    _refuse_different_bags(store, episodes, sources)
     new_ids = [e.episode_id for e in episodes if store.split_of(e.episode_id) is None]
     store.extend_splits({split: new_ids} if split else assign_splits(new_ids, seed))
     written = []
