@@ -32,6 +32,9 @@ DVL_ALTITUDE = PROPRIO_FIELDS.index("altitude")  # 14
 DVL_PROPRIO_INDICES: tuple[int, ...] = (*range(DVL_VELOCITY.start, DVL_VELOCITY.stop), DVL_ALTITUDE)
 MASK_FIELDS = ("camera", "sonar", "proprio")  # the validity mask's entries, in order
 SONAR_PROFILE_BINS = 32  # range bins of the sonar profile the models predict and the planner scores
+# The sensor interventions of the prediction evaluation (training's validation metrics and the
+# report's Table III): which streams of the current observation are withheld.
+SENSOR_CONDITIONS: tuple[str, ...] = ("nominal", "camera_absent", "sonar_absent", "dvl_absent", "camera_dvl_absent")
 
 # ---------------------------------------------------------------------------- the benchmark
 # The factorial design of the closed-loop studies: layouts x water types x dynamics regimes (cells).

@@ -6,12 +6,11 @@ import numpy as np
 import pytest
 import torch
 
+from aquajepa.data import synthetic, windows
 from aquajepa.evaluation.prediction import CONDITIONS, evaluate_prediction
 from aquajepa.train.checkpoint import load_world_model
+from aquajepa.train.config import TrainConfig
 from aquajepa.train.trainer import train_method
-
-windows = pytest.importorskip("aquajepa.data.windows")
-synthetic = pytest.importorskip("aquajepa.data.synthetic")
 
 SIZE = (32, 40)
 
@@ -27,7 +26,7 @@ def test_train_and_evaluate_on_window_dataset(store, tmp_path) -> None:
     train = windows.WindowDataset(store, "train", image_size=SIZE)
     val = windows.WindowDataset(store, "val", image_size=SIZE)
     test = windows.WindowDataset(store, "test", image_size=SIZE)
-    out = train_method("aquajepa_robust", 11, train, val, tmp_path / "run", epochs=1, progress=False)
+    out = train_method("aquajepa_robust", 11, train, val, tmp_path / "run", TrainConfig(epochs=1), progress=False)
     model = load_world_model(out)
     torch.testing.assert_close(model.proprio_mean, torch.as_tensor(train.proprio_mean))
     frame = evaluate_prediction([out], test)
@@ -36,7 +35,7 @@ def test_train_and_evaluate_on_window_dataset(store, tmp_path) -> None:
 
 def test_predict_candidates_on_observation_to_tensors(store, tmp_path) -> None:
     train = windows.WindowDataset(store, "train", image_size=SIZE)
-    out = train_method("supervised", 1, train, train, tmp_path / "run", epochs=1, progress=False)
+    out = train_method("supervised", 1, train, train, tmp_path / "run", TrainConfig(epochs=1), progress=False)
     model = load_world_model(out)
     rng = np.random.default_rng(0)
     n_envs = 6

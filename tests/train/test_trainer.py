@@ -10,13 +10,10 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
-from aquajepa.evaluation.prediction import (
-    CONDITIONS,
-    METRIC_COLUMNS,
-    evaluate_prediction,
-    summarize_prediction,
-)
+from aquajepa.evaluation.prediction import evaluate_prediction, summarize_prediction
 from aquajepa.train.checkpoint import CheckpointError, load_world_model, read_config, read_metrics
+from aquajepa.train.config import TrainConfig
+from aquajepa.train.metrics import CONDITIONS, METRIC_COLUMNS
 from aquajepa.train.synthetic import SyntheticWindowDataset
 from aquajepa.train.trainer import NonFiniteLossError, selection_score, train_method
 
@@ -39,8 +36,8 @@ def weights(directory: Path) -> dict[str, torch.Tensor]:
 
 def test_training_lowers_every_loss_and_action_rank_beats_chance(train_set, val_set, tmp_path) -> None:
     # 12 epochs x 16 steps of batch 16 = 192 optimizer steps.
-    out = train_method("aquajepa_base", 11, train_set, val_set, tmp_path / "base", epochs=12, batch_size=16,
-                       progress=False)
+    out = train_method("aquajepa_base", 11, train_set, val_set, tmp_path / "base",
+                       TrainConfig(epochs=12, batch_size=16), progress=False)
     history = read_metrics(out)["history"]
     first, last = history[0]["train"], history[-1]["train"]
     assert set(first) == {"latent", "velocity", "sonar", "cross_modal", "action", "total"}
@@ -60,17 +57,17 @@ def test_training_lowers_every_loss_and_action_rank_beats_chance(train_set, val_
 
 def test_same_seed_same_weights_and_resume_equals_uninterrupted(train_set, val_set, tmp_path) -> None:
     small = SyntheticWindowDataset(64, SIZE, seed=5)
-    kwargs = dict(batch_size=16, progress=False)
-    a = train_method("aquajepa_robust", 7, small, val_set, tmp_path / "a", epochs=2, **kwargs)
-    b = train_method("aquajepa_robust", 7, small, val_set, tmp_path / "b", epochs=2, **kwargs)
-    c = train_method("aquajepa_robust", 7, small, val_set, tmp_path / "c", epochs=1, **kwargs)
+    one, two, three = (TrainConfig(epochs=e, batch_size=16) for e in (1, 2, 3))
+    a = train_method("aquajepa_robust", 7, small, val_set, tmp_path / "a", two, progress=False)
+    b = train_method("aquajepa_robust", 7, small, val_set, tmp_path / "b", two, progress=False)
+    c = train_method("aquajepa_robust", 7, small, val_set, tmp_path / "c", one, progress=False)
     # Writes a kill interrupted: ours (.<name>.<random>.tmp) and safetensors' own (.tmp<random>).
     torn = [c / "last" / ".state.pt.k1ll3d.tmp", c / ".tmpoANoru"]
     for path in torn:
         path.write_text("half")
-    c = train_method("aquajepa_robust", 7, small, val_set, tmp_path / "c", epochs=2, **kwargs)  # resumes
+    c = train_method("aquajepa_robust", 7, small, val_set, tmp_path / "c", two, progress=False)  # resumes
     assert not any(path.exists() for path in torn)
-    d = train_method("aquajepa_robust", 8, small, val_set, tmp_path / "d", epochs=2, **kwargs)
+    d = train_method("aquajepa_robust", 8, small, val_set, tmp_path / "d", two, progress=False)
     state_a = torch.load(a / "last" / "state.pt", weights_only=False)["model"]
     for other in (b, c):
         state = torch.load(other / "last" / "state.pt", weights_only=False)["model"]
@@ -79,9 +76,9 @@ def test_same_seed_same_weights_and_resume_equals_uninterrupted(train_set, val_s
     state_d = torch.load(d / "last" / "state.pt", weights_only=False)["model"]
     assert not all(torch.equal(state_a[k], state_d[k]) for k in state_a)
     # A finished run returns at once; resuming under another method is refused.
-    assert train_method("aquajepa_robust", 7, small, val_set, tmp_path / "a", epochs=2, **kwargs) == a
+    assert train_method("aquajepa_robust", 7, small, val_set, tmp_path / "a", two, progress=False) == a
     with pytest.raises(ValueError, match="cannot resume"):
-        train_method("wo_ema", 7, small, val_set, tmp_path / "a", epochs=3, **kwargs)
+        train_method("wo_ema", 7, small, val_set, tmp_path / "a", three, progress=False)
 
 
 class PoisonedDataset(SyntheticWindowDataset):
@@ -95,12 +92,13 @@ class PoisonedDataset(SyntheticWindowDataset):
 
 def test_nan_stops_training_and_keeps_the_last_good_checkpoint(val_set, tmp_path) -> None:
     clean = SyntheticWindowDataset(64, SIZE, seed=5)
-    out = train_method("supervised", 3, clean, val_set, tmp_path / "run", epochs=1, batch_size=16, progress=False)
+    out = train_method("supervised", 3, clean, val_set, tmp_path / "run", TrainConfig(epochs=1, batch_size=16),
+                       progress=False)
     good = weights(out)
     poisoned = PoisonedDataset(64, SIZE, seed=5)
     poisoned.proprio_mean, poisoned.proprio_std = clean.proprio_mean, clean.proprio_std
     with pytest.raises(NonFiniteLossError, match=r"non-finite training loss .* epoch 2 .*last good checkpoint"):
-        train_method("supervised", 3, poisoned, val_set, out, epochs=2, batch_size=16, progress=False)
+        train_method("supervised", 3, poisoned, val_set, out, TrainConfig(epochs=2, batch_size=16), progress=False)
     assert read_config(out)["epoch"] == 1
     after = weights(out)
     assert all(torch.equal(good[k], after[k]) for k in good)
@@ -108,7 +106,7 @@ def test_nan_stops_training_and_keeps_the_last_good_checkpoint(val_set, tmp_path
 
 
 def test_checkpoint_round_trip_and_schema_mismatch(train_set, val_set, tmp_path) -> None:
-    out = train_method("recurrent", 5, train_set, val_set, tmp_path / "rec", epochs=1, batch_size=64,
+    out = train_method("recurrent", 5, train_set, val_set, tmp_path / "rec", TrainConfig(epochs=1, batch_size=64),
                        progress=False)
     config = json.loads((out / "config.json").read_text())
     assert config["schema_version"] == 1 and config["method"] == "recurrent" and config["seed"] == 5
@@ -143,7 +141,8 @@ def test_selection_score_penalizes_low_rank_and_negative_gap() -> None:
 
 
 def test_evaluate_prediction_rows_conditions_and_summary(train_set, val_set, tmp_path) -> None:
-    dirs = [train_method(m, s, train_set, val_set, tmp_path / f"{m}{s}", epochs=1, batch_size=64, progress=False)
+    dirs = [train_method(m, s, train_set, val_set, tmp_path / f"{m}{s}", TrainConfig(epochs=1, batch_size=64),
+                         progress=False)
             for m, s in (("state_only", 1), ("state_only", 2), ("aquajepa_robust", 1))]
     results = evaluate_prediction(dirs, val_set, batch_size=40)
     assert len(results) == 3 * len(CONDITIONS)
@@ -171,6 +170,7 @@ def test_cli_train_and_evaluate_prediction(monkeypatch, tmp_path) -> None:
     from typer.testing import CliRunner
 
     import aquajepa.data.windows as windows
+    from aquajepa.evaluation import commands as evaluation_commands
     from aquajepa.train import commands
 
     def fake_window_dataset(store_path, split, image_size=(96, 128), horizon=5):
@@ -179,6 +179,7 @@ def test_cli_train_and_evaluate_prediction(monkeypatch, tmp_path) -> None:
     monkeypatch.setattr(windows, "WindowDataset", fake_window_dataset)
     app = typer.Typer()
     commands.register(app)
+    evaluation_commands.register(app)
     store = tmp_path / "store.zarr"
     store.mkdir()
     runner = CliRunner()

@@ -1,4 +1,5 @@
-"""Command-line entry points of this stage (registered on the top-level ``aquajepa`` app)."""
+"""Command-line entry points of this stage (registered on the top-level ``aquajepa`` app):
+``aquajepa evaluate-prediction`` and ``aquajepa report``."""
 
 from __future__ import annotations
 
@@ -7,8 +8,63 @@ from pathlib import Path
 import typer
 
 
+def find_checkpoints(paths: list[Path]) -> list[Path]:
+    """Checkpoint directories among ``paths``: each path itself if it holds a config.json, else
+    every directory below it that holds config.json and model.safetensors (sorted)."""
+    found: list[Path] = []
+    for path in paths:
+        if not path.exists():
+            raise typer.BadParameter(f"checkpoint path {path} does not exist")
+        if (path / "config.json").is_file():
+            found.append(path)
+            continue
+        found += sorted(p.parent for p in path.rglob("config.json") if (p.parent / "model.safetensors").is_file())
+    if not found:
+        raise typer.BadParameter(f"no checkpoint directories (config.json + model.safetensors) under {paths}")
+    return found
+
+
 def register(app: typer.Typer) -> None:
     """Add this stage's sub-commands to ``app``."""
+
+    @app.command("evaluate-prediction")
+    def evaluate_prediction_command(
+        checkpoints: list[Path] = typer.Option(..., "--checkpoint", help="checkpoint dir or a root to search; repeat"),
+        data: Path = typer.Option(..., help="episode store (Zarr)"),
+        out: Path = typer.Option(..., help="output directory for prediction.{parquet,csv} and the summary"),
+        split: str = typer.Option("test", help="held-out split"),
+        condition: list[str] = typer.Option(None, help="sensor intervention(s); default: all five"),
+        batch_size: int = typer.Option(128, min=1),
+        device: str = typer.Option("cpu"),
+    ) -> None:
+        """Held-out five-step prediction metrics per method, seed and sensor condition."""
+        from aquajepa.atomic import atomic_write
+        from aquajepa.evaluation.prediction import CONDITIONS, evaluate_prediction, summarize_prediction
+        from aquajepa.train.checkpoint import CheckpointError, read_config
+
+        conditions = condition or list(CONDITIONS)
+        unknown = [c for c in conditions if c not in CONDITIONS]
+        if unknown:
+            raise typer.BadParameter(f"unknown condition(s) {unknown}; known: {', '.join(CONDITIONS)}")
+        dirs = find_checkpoints(checkpoints)
+        try:
+            sizes = {tuple(read_config(d)["image_size"]) for d in dirs}
+        except CheckpointError as error:
+            typer.echo(f"error: {error}", err=True)
+            raise typer.Exit(code=2) from None
+        if len(sizes) != 1:
+            raise typer.BadParameter(f"checkpoints disagree on image size: {sorted(sizes)}")
+
+        from aquajepa.data.windows import WindowDataset
+
+        dataset = WindowDataset(data, split, image_size=sizes.pop())
+        results = evaluate_prediction(dirs, dataset, conditions=conditions, batch_size=batch_size, device=device)
+        summary = summarize_prediction(results)
+        for name, frame in (("prediction", results), ("prediction_summary", summary)):
+            atomic_write(out / f"{name}.parquet", lambda tmp, f=frame: f.to_parquet(tmp, index=False))
+            atomic_write(out / f"{name}.csv", lambda tmp, f=frame: f.to_csv(tmp, index=False))
+        typer.echo(summary.to_string(index=False))
+        typer.echo(f"wrote {out / 'prediction.parquet'} ({len(results)} rows) and the summary")
 
     @app.command("report")
     def report(

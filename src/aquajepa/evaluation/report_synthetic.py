@@ -13,12 +13,12 @@ import pandas as pd
 
 from aquajepa.benchmark.studies import STUDIES
 from aquajepa.evaluation.stats import LAYOUT_ORDER, REGIME_ORDER
-from aquajepa.facts import JERLOV_LEVELS, TRAINING_SEEDS
+from aquajepa.facts import JERLOV_LEVELS, SENSOR_CONDITIONS, TRAINING_SEEDS
 
 ENSEMBLE_METHODS = STUDIES["ensemble"]
 SEEDWISE_METHODS = STUDIES["seedwise"]
 SEEDWISE_SEEDS = TRAINING_SEEDS
-CONDITIONS = ("nominal", "camera_absent", "sonar_absent", "dvl_absent", "camera_dvl_absent")
+CONDITIONS = SENSOR_CONDITIONS
 PREDICTION_METHODS = ("state_only", "aquajepa_base", "supervised", "recurrent", "aquajepa_robust",
                       "wo_ema", "wo_margin", "wo_masks", "wo_modality_dropout")
 

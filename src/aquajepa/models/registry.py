@@ -112,7 +112,6 @@ class MethodConfig:
 
 
 ROBUST_DROPOUT = 0.35
-DEFAULT_SEEDS = (11, 22, 33)  # the paper's three training seeds
 
 _BASE = MethodConfig("aquajepa_base", "AquaJEPA-base: camera, sonar, proprio; no training-time sensor dropout")
 _ROBUST = replace(_BASE, name="aquajepa_robust",

@@ -17,8 +17,16 @@ import typer
 import yaml
 
 from aquajepa.pipeline.config import Preset, PresetError, load_preset
-from aquajepa.pipeline.executors import RunResult, make_executor, run_graph
-from aquajepa.pipeline.graph import ARTIFACTS, LOGS, WORK, JobGraph, artifact_exists, atomic_write_text
+from aquajepa.pipeline.executors import make_executor, run_graph
+from aquajepa.pipeline.graph import (
+    ARTIFACTS,
+    LOGS,
+    WORK,
+    JobGraph,
+    RunResult,
+    artifact_exists,
+    atomic_write_text,
+)
 from aquajepa.pipeline.manifest import Manifest, ManifestReporter
 from aquajepa.pipeline.progress import MultiReporter, Reporter, make_reporter
 from aquajepa.pipeline.stages import build_jobs

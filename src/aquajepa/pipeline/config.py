@@ -17,8 +17,11 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from aquajepa.benchmark.studies import REACTIVE, STUDIES
-from aquajepa.facts import CONTROL_DT, EVALUATION_LAYOUTS, TRAINING_SEEDS
+from aquajepa.facts import CONTROL_DT, EVALUATION_LAYOUTS, HORIZON, TRAINING_SEEDS
 from aquajepa.models.registry import METHODS
+from aquajepa.train.config import TrainConfig
+
+RECIPE = TrainConfig()  # the training defaults of a preset
 
 
 class PresetError(ValueError):
@@ -54,16 +57,17 @@ class DataConfig(_Section):
     resources: Resources = Resources()  # the collector runs one simulator process per granted CPU
 
 
-class TrainConfig(_Section):
-    """Training runs: every method x every seed (SPEC section 5)."""
+class TrainSection(_Section):
+    """Training runs: every method x every seed (SPEC section 5), by the shared recipe
+    (:class:`aquajepa.train.config.TrainConfig`, whose defaults these are)."""
 
     methods: Annotated[list[str], Field(min_length=1)]
     seeds: Annotated[list[int], Field(min_length=1)] = list(TRAINING_SEEDS)
-    epochs: PositiveInt = 18
-    batch_size: PositiveInt = 64
-    learning_rate: Annotated[float, Field(gt=0)] = 3e-4
-    weight_decay: Annotated[float, Field(ge=0)] = 1e-4
-    horizon: PositiveInt = 5
+    epochs: PositiveInt = RECIPE.epochs
+    batch_size: PositiveInt = RECIPE.batch_size
+    learning_rate: Annotated[float, Field(gt=0)] = RECIPE.learning_rate
+    weight_decay: Annotated[float, Field(ge=0)] = RECIPE.weight_decay
+    horizon: PositiveInt = HORIZON
     resources: Resources = Resources()
 
 
@@ -114,7 +118,7 @@ class Preset(_Section):
     name: str
     description: str = ""
     data: DataConfig = DataConfig()
-    train: TrainConfig
+    train: TrainSection
     prediction: PredictionConfig = PredictionConfig()
     closed_loop: ClosedLoopConfig
     report: ReportConfig = ReportConfig()

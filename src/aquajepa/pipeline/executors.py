@@ -11,7 +11,6 @@ from __future__ import annotations
 import concurrent.futures
 import contextlib
 import ctypes
-import dataclasses
 import multiprocessing
 import os
 import shutil
@@ -27,6 +26,7 @@ from aquajepa.pipeline.graph import (
     JobFailed,
     JobGraph,
     Resources,
+    RunResult,
     artifact_exists,
     execute_job,
     job_spec,
@@ -189,22 +189,6 @@ def make_executor(kind: str, workers: int = 1, address: str | None = None,
         return RayExecutor(address=address, runtime_env=ray_runtime_env,
                            num_cpus=workers if address is None else None)
     raise ValueError(f"executor must be 'local' or 'ray', got {kind!r}")
-
-
-@dataclasses.dataclass
-class RunResult:
-    """Outcome of one pass over the graph: per-job status (``cached``, ``run``, ``failed``, ``skipped``)."""
-
-    status: dict[str, str]
-    records: dict[str, dict[str, Any]]
-    failures: list[JobFailed]
-    stage_timings: dict[str, dict[str, Any]]
-    started: float
-    finished: float
-
-    @property
-    def ok(self) -> bool:
-        return not self.failures and all(s in ("cached", "run") for s in self.status.values())
 
 
 def _fits(used: Resources, extra: Resources, capacity: Resources) -> bool:

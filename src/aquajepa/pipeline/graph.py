@@ -100,6 +100,22 @@ class Job:
 
 
 @dataclasses.dataclass
+class RunResult:
+    """Outcome of one pass over the graph: per-job status (``cached``, ``run``, ``failed``, ``skipped``)."""
+
+    status: dict[str, str]
+    records: dict[str, dict[str, Any]]
+    failures: list[JobFailed]
+    stage_timings: dict[str, dict[str, Any]]
+    started: float
+    finished: float
+
+    @property
+    def ok(self) -> bool:
+        return not self.failures and all(s in ("cached", "run") for s in self.status.values())
+
+
+@dataclasses.dataclass
 class TaskContext:
     """What a stage function receives: its params, input artifact directories and where to write."""
 

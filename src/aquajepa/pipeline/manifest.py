@@ -19,13 +19,10 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
-from aquajepa.pipeline.graph import JobGraph, atomic_write_text, canonical_json, read_record
+from aquajepa.pipeline.graph import JobGraph, RunResult, atomic_write_text, canonical_json, read_record
 from aquajepa.pipeline.progress import Reporter
-
-if TYPE_CHECKING:
-    from aquajepa.pipeline.executors import RunResult
 
 MANIFEST_SCHEMA = 1
 MANIFEST_NAME = "manifest.json"

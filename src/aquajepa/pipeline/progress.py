@@ -16,8 +16,7 @@ from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from aquajepa.pipeline.executors import RunResult
-    from aquajepa.pipeline.graph import JobGraph
+    from aquajepa.pipeline.graph import JobGraph, RunResult
 
 
 class Reporter:

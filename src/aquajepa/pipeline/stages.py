@@ -238,13 +238,14 @@ def _window_dataset(task: TaskContext, split: str):
 
 def train(task: TaskContext) -> dict[str, Any]:
     """Train one method with one seed; the checkpoint directory is the artifact (resumes after a kill)."""
+    from aquajepa.train.config import TrainConfig
     from aquajepa.train.trainer import train_method
 
     p = task.params
+    recipe = TrainConfig(epochs=p["epochs"], batch_size=p["batch_size"], learning_rate=p["learning_rate"],
+                         weight_decay=p["weight_decay"])
     train_method(p["method"], p["seed"], _window_dataset(task, "train"), _window_dataset(task, "val"),
-                 task.out_dir, epochs=p["epochs"], batch_size=p["batch_size"], lr=p["learning_rate"],
-                 weight_decay=p["weight_decay"], device=_device(task), progress=False,
-                 num_threads=_threads(task))
+                 task.out_dir, recipe, device=_device(task), progress=False, num_threads=_threads(task))
     metrics = json.loads((task.out_dir / "metrics.json").read_text())
     return {"method": p["method"], "seed": p["seed"], "metrics": {k: v for k, v in metrics.items()
                                                                    if isinstance(v, int | float | str)}}

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Mapping
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -18,7 +18,6 @@ import torch
 
 from aquajepa.atomic import remove_torn_temporaries
 from aquajepa.models import registry
-from aquajepa.models.registry import DEFAULT_SEEDS  # noqa: F401  (re-exported for the pipeline)
 from aquajepa.models.world_model import WorldModel
 from aquajepa.progress import count_bar
 from aquajepa.train.batches import iterate_batches, num_batches
@@ -29,6 +28,8 @@ from aquajepa.train.checkpoint import (
     atomic_write_json,
     save_checkpoint,
 )
+from aquajepa.train.config import TrainConfig
+from aquajepa.train.metrics import prediction_metrics
 from aquajepa.train.objective import training_losses
 
 STATE_FILE = Path("last") / "state.pt"
@@ -48,26 +49,6 @@ GAP_SLOPE = 50.0
 
 class NonFiniteLossError(RuntimeError):
     """Training produced a NaN or infinite loss; the last good checkpoint is left in place."""
-
-
-@dataclass(frozen=True)
-class TrainConfig:
-    """The shared recipe (SPEC section 5). ``epochs`` comes from the preset (paper: 18)."""
-
-    epochs: int = 18
-    batch_size: int = 64
-    lr: float = 3e-4
-    weight_decay: float = 1e-4
-    amp: bool = True
-    eval_batch_size: int = 128
-    num_workers: int = 0
-
-    def __post_init__(self) -> None:
-        for name in ("epochs", "batch_size", "eval_batch_size"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"TrainConfig.{name} must be >= 1, got {getattr(self, name)}")
-        if self.lr <= 0 or self.weight_decay < 0 or self.num_workers < 0:
-            raise ValueError(f"TrainConfig: invalid lr/weight_decay/num_workers in {self}")
 
 
 def selection_score(metrics: Mapping[str, float], rule: str) -> float:
@@ -103,13 +84,13 @@ def derive_seed(seed: int, epoch: int, stream: int) -> int:
     return (seed * 1_000_003 + epoch * 7_919 + stream * 104_729) % (2**63 - 1)
 
 
-def make_optimizer(model: WorldModel, lr: float, weight_decay: float) -> torch.optim.Optimizer:
+def make_optimizer(model: WorldModel, learning_rate: float, weight_decay: float) -> torch.optim.Optimizer:
     """AdamW over the trainable parameters; the fused kernel (one op for all tensors) where available."""
     params = [p for p in model.parameters() if p.requires_grad]
     try:
-        return torch.optim.AdamW(params, lr=lr, weight_decay=weight_decay, fused=True)
+        return torch.optim.AdamW(params, lr=learning_rate, weight_decay=weight_decay, fused=True)
     except (RuntimeError, TypeError):
-        return torch.optim.AdamW(params, lr=lr, weight_decay=weight_decay, foreach=True)
+        return torch.optim.AdamW(params, lr=learning_rate, weight_decay=weight_decay, foreach=True)
 
 
 def dataset_image_size(dataset: torch.utils.data.Dataset) -> tuple[int, int]:
@@ -164,11 +145,10 @@ def train_epoch(model: WorldModel, optimizer: torch.optim.Optimizer, loader: Ite
 
 
 def train_method(method: str, seed: int, train_dataset: torch.utils.data.Dataset,
-                 val_dataset: torch.utils.data.Dataset, out_dir: str | Path, epochs: int = 18,
-                 batch_size: int = 64, lr: float = 3e-4, weight_decay: float = 1e-4, amp: bool = True,
-                 device: str = "cpu", num_workers: int = 0, resume: bool = True, progress: bool = True,
+                 val_dataset: torch.utils.data.Dataset, out_dir: str | Path, recipe: TrainConfig = TrainConfig(),
+                 device: str = "cpu", resume: bool = True, progress: bool = True,
                  num_threads: int | None = None) -> Path:
-    """Train one method with one seed; returns ``out_dir``, the selected checkpoint directory.
+    """Train one method with one seed by ``recipe``; returns ``out_dir``, the selected checkpoint directory.
 
     Datasets yield window dicts (docs/interfaces.md); ``train_dataset`` provides the proprio
     normalization. With ``resume`` an interrupted run continues after its last completed epoch and
@@ -176,8 +156,6 @@ def train_method(method: str, seed: int, train_dataset: torch.utils.data.Dataset
     Raises NonFiniteLossError (keeping the last good checkpoint) on a NaN/inf loss.
     """
     config = registry.get(method)
-    recipe = TrainConfig(epochs=epochs, batch_size=batch_size, lr=lr, weight_decay=weight_decay, amp=amp,
-                         num_workers=num_workers)
     if num_threads is not None:
         torch.set_num_threads(num_threads)
     device_t = torch.device(device)
@@ -189,7 +167,7 @@ def train_method(method: str, seed: int, train_dataset: torch.utils.data.Dataset
 
     torch.manual_seed(seed)
     model = WorldModel(config, image_size, mean, std, seed=seed).to(device_t)
-    optimizer = make_optimizer(model, recipe.lr, recipe.weight_decay)
+    optimizer = make_optimizer(model, recipe.learning_rate, recipe.weight_decay)
     run_info = {"method": method, "seed": seed, "image_size": list(image_size), "schema_version": SCHEMA_VERSION}
     extra_config = {"train": asdict(recipe), "torch_version": torch.__version__}
 
@@ -211,8 +189,6 @@ def train_method(method: str, seed: int, train_dataset: torch.utils.data.Dataset
         if best is not None:  # rewrite the selected checkpoint: repairs a write torn by a kill
             save_checkpoint(model, out_dir, _metrics_document(best, history, config.selection),
                             {**extra_config, "epoch": best["epoch"]}, state_dict=best["model"])
-
-    from aquajepa.evaluation.prediction import prediction_metrics
 
     drop_last = len(train_dataset) > recipe.batch_size  # type: ignore[arg-type]
     steps_per_epoch = num_batches(len(train_dataset), recipe.batch_size, drop_last)  # type: ignore[arg-type]
