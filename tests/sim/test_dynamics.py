@@ -11,25 +11,34 @@ from aquajepa.sim.vehicle import BLUEROV2_HEAVY, thrust_wrench, wrench_to_comman
 P = BLUEROV2_HEAVY
 
 
-def _surge_reference(thrust: float, t_end: float, dt: float = 1e-4) -> tuple[np.ndarray, np.ndarray]:
-    """RK4 of (m + X_udot) du/dt = T - X_u u - X_u|u| |u| u with the published coefficients."""
-    m = P.mass + P.added_mass[0]
-    xu, xuu = P.linear_damping[0], P.quadratic_damping[0]
+def _fossen_reference(axis: int, force: float, t_end: float, dt: float = 1e-4) -> tuple[np.ndarray, np.ndarray]:
+    """RK4 of (m + added mass) dv/dt = F - D_lin v - D_quad |v| v on one body axis (published coefficients).
 
-    def f(u: float) -> float:
-        return (thrust - xu * u - xuu * abs(u) * u) / m
+    Pure numpy/Python, independent of the simulator: ``force`` N is the constant forced term
+    (thrust, plus the net buoyancy in heave). Returns times (n,) s and speeds (n,) m/s.
+    """
+    m = P.mass + P.added_mass[axis]
+    lin, quad = P.linear_damping[axis], P.quadratic_damping[axis]
+
+    def f(v: float) -> float:
+        return (force - lin * v - quad * abs(v) * v) / m
 
     n = int(round(t_end / dt))
-    ts, us = np.zeros(n + 1), np.zeros(n + 1)
-    u = 0.0
+    ts, vs = np.zeros(n + 1), np.zeros(n + 1)
+    v = 0.0
     for i in range(n):
-        k1 = f(u)
-        k2 = f(u + 0.5 * dt * k1)
-        k3 = f(u + 0.5 * dt * k2)
-        k4 = f(u + dt * k3)
-        u += dt * (k1 + 2 * k2 + 2 * k3 + k4) / 6
-        ts[i + 1], us[i + 1] = (i + 1) * dt, u
-    return ts, us
+        k1 = f(v)
+        k2 = f(v + 0.5 * dt * k1)
+        k3 = f(v + 0.5 * dt * k2)
+        k4 = f(v + dt * k3)
+        v += dt * (k1 + 2 * k2 + 2 * k3 + k4) / 6
+        ts[i + 1], vs[i + 1] = (i + 1) * dt, v
+    return ts, vs
+
+
+def _surge_reference(thrust: float, t_end: float, dt: float = 1e-4) -> tuple[np.ndarray, np.ndarray]:
+    """RK4 of (m + X_udot) du/dt = T - X_u u - X_u|u| |u| u with the published coefficients."""
+    return _fossen_reference(0, thrust, t_end, dt)
 
 
 def _time_to_fraction(ts: np.ndarray, us: np.ndarray, fraction: float) -> float:
@@ -65,6 +74,39 @@ def test_full_forward_terminal_speed_and_time_constant_match_fossen():
     tau_sim = _time_to_fraction(np.array(times), np.array(surge), 1 - math.exp(-1))
     tau_ref = _time_to_fraction(ts, us, 1 - math.exp(-1))
     assert tau_sim == pytest.approx(tau_ref, rel=0.05)
+
+
+def _body_speed_history(env: UnderwaterEnv, thrust: np.ndarray, axis: int, steps: int) -> np.ndarray:
+    """Body-frame speed (steps + 1,) m/s on ``axis`` after each 0.02 s physics step at constant ``thrust``."""
+    speeds = [0.0]
+    for _ in range(steps):
+        env._integrate(thrust.tolist())
+        rot = env.data.xmat[env.body].reshape(3, 3)
+        speeds.append(float((rot.T @ env.data.qvel[:3])[axis]))
+    return np.array(speeds)
+
+
+@pytest.mark.parametrize(("axis", "expected"), [(0, 0.969), (2, 0.964)], ids=["surge", "heave"])
+def test_full_command_steady_state_matches_fine_step_fossen_integration(axis, expected):
+    # The exact-step damping keeps the equilibrium F = (D_lin + D_quad |v|) v; damping only the
+    # velocity exponentially and adding the thrust explicitly settled ~4 % fast (1.008, 1.000 m/s).
+    wrench = np.zeros(6)
+    wrench[axis] = 1.0
+    thrust = thrust_wrench(wrench_to_command(wrench), np.ones(8))
+    net_buoyancy = P.buoyancy - P.weight if axis == 2 else 0.0  # +2.3 N, acts along heave
+    # Start 0.5 m above the seabed so the 2.5 s heave climb stays below the surface.
+    env = _fine_env(Scenario(layout="open_water", initial_pose=(0.0, 0.0, -4.5, 0.0)))
+    simulated = _body_speed_history(env, thrust, axis, steps=125)  # 2.5 s, > 15 time constants
+    ts, reference = _fossen_reference(axis, thrust[axis] + net_buoyancy, 2.5)
+    assert reference[-1] == pytest.approx(reference[-2000], rel=1e-6)  # settled: the last 0.2 s are flat
+    assert reference[-1] == pytest.approx(expected, abs=5e-4)
+    assert simulated[-1] == pytest.approx(reference[-1], rel=0.005)
+    if axis == 0:  # the surge rise time from rest (63 %) is kept as well
+        times = np.arange(len(simulated)) * env.model.opt.timestep
+        tau_sim = _time_to_fraction(times, simulated, 1 - math.exp(-1))
+        tau_ref = _time_to_fraction(ts, reference, 1 - math.exp(-1))
+        assert tau_ref == pytest.approx(0.10, abs=0.005)
+        assert tau_sim == pytest.approx(tau_ref, rel=0.02)
 
 
 def test_zero_command_drifts_with_current():

@@ -155,13 +155,20 @@ def thrust_wrench(command: np.ndarray, efficiency: np.ndarray, params: VehiclePa
 class Hydrodynamics:
     """Fossen's 6-DOF marine forces applied to a MuJoCo free body every physics step.
 
-    Damping acts on the velocity relative to the water, in the body frame, per axis:
-    ``D(nu) nu = (D_lin + D_quad |nu|) nu``. It is integrated exactly over the step for a
-    frozen coefficient (the force that makes ``nu`` decay by ``exp(-c dt / m)``) because the
-    explicit force would misstate the ~0.08 s surge time constant at 50 Hz. Buoyancy acts up at the
-    centre of buoyancy, which gives the righting moment. Added mass is the joint armature; its
-    Coriolis terms are neglected (small at <= 1 m/s). Pure Python floats: this runs 5x per
-    10 Hz step for every vehicle and numpy's per-call cost would dominate.
+    Per body axis ``m dnu/dt = tau - c nu`` with the damping coefficient
+    ``c = D_lin + D_quad |nu|`` (velocity relative to the water) and the forced term ``tau`` =
+    thrust plus the restoring wrench g(eta): net buoyancy ``B - W`` along world up and the
+    buoyancy moment about the CoG (the righting moment), both in the body frame. Over one physics
+    step the coefficient and the forced term are frozen and the equation is solved exactly,
+    ``nu(dt) = nu_inf + (nu - nu_inf) exp(-x)`` with ``nu_inf = tau / c`` and ``x = c dt / m``:
+    the applied force is ``(tau - c nu) (1 - exp(-x)) / x``. An explicit force would misstate
+    the surge time constant at 50 Hz (0.07 s at full speed; 63 % rise from rest in 0.10 s), and
+    exponential decay of the velocity alone with the thrust added explicitly leaves the damping
+    3-4 % weak at speed (terminal speed too high); this form keeps both the rise and the steady
+    state ``tau = c nu`` exact (docs/simulator.md lists the terminal speeds). MuJoCo
+    applies gravity itself, so the weight is added back to the world force. Added mass is the
+    joint armature; its Coriolis terms are neglected (small at <= 1 m/s). Pure Python floats:
+    this runs 5x per 10 Hz step for every vehicle and numpy's per-call cost would dominate.
     """
 
     def __init__(self, params: VehicleParams = BLUEROV2_HEAVY) -> None:
@@ -170,7 +177,10 @@ class Hydrodynamics:
         self.lin = [float(v) for v in params.linear_damping]
         self.quad = [float(v) for v in params.quadratic_damping]
         self.buoyancy = params.buoyancy
-        self.cob = [float(v) for v in params.center_of_buoyancy]
+        self.weight = params.weight
+        self.net_buoyancy = params.buoyancy - params.weight  # N, +2.3 for the default vehicle
+        # B r_cb: the buoyancy moment about the CoG is (B r_cb) x (world up in the body frame).
+        self.buoyancy_arm = [params.buoyancy * float(v) for v in params.center_of_buoyancy]
 
     def wrench(self, qvel, xmat, current, dt: float, thrust_body) -> tuple[list[float], list[float]]:
         """World force and torque (each 3 floats) on the body at its CoM.
@@ -182,18 +192,21 @@ class Hydrodynamics:
         vx, vy, vz = qvel[0] - current[0], qvel[1] - current[1], qvel[2] - current[2]
         nu = (r00 * vx + r10 * vy + r20 * vz, r01 * vx + r11 * vy + r21 * vz,
               r02 * vx + r12 * vy + r22 * vz, qvel[3], qvel[4], qvel[5])
+        # Restoring wrench g(eta) in the body frame: world up seen from the body is R's last row.
+        net = self.net_buoyancy
+        bx, by, bz = self.buoyancy_arm
+        restoring = (net * r20, net * r21, net * r22,
+                     by * r22 - bz * r21, bz * r20 - bx * r22, bx * r21 - by * r20)
         tau = [0.0] * 6
         for i in range(6):
             m, v = self.mass[i], nu[i]
             c = self.lin[i] + self.quad[i] * abs(v)
-            tau[i] = m * v * (math.exp(-c * dt / m) - 1.0) / dt + thrust_body[i]
+            x = c * dt / m
+            # (1 - e^-x) / x -> 1 as x -> 0 (no damping: the plain forced step).
+            tau[i] = (thrust_body[i] + restoring[i] - c * v) * (-math.expm1(-x) / x if x > 0.0 else 1.0)
         fx, fy, fz = (r00 * tau[0] + r01 * tau[1] + r02 * tau[2], r10 * tau[0] + r11 * tau[1] + r12 * tau[2],
-                      r20 * tau[0] + r21 * tau[1] + r22 * tau[2] + self.buoyancy)
-        # Body torque to world, plus buoyancy torque r_cb x (0, 0, B) with r_cb in world.
-        cx, cy, cz = self.cob
-        rbx, rby = r00 * cx + r01 * cy + r02 * cz, r10 * cx + r11 * cy + r12 * cz
-        b = self.buoyancy
-        mx = r00 * tau[3] + r01 * tau[4] + r02 * tau[5] + rby * b
-        my = r10 * tau[3] + r11 * tau[4] + r12 * tau[5] - rbx * b
+                      r20 * tau[0] + r21 * tau[1] + r22 * tau[2] + self.weight)
+        mx = r00 * tau[3] + r01 * tau[4] + r02 * tau[5]
+        my = r10 * tau[3] + r11 * tau[4] + r12 * tau[5]
         mz = r20 * tau[3] + r21 * tau[4] + r22 * tau[5]
         return [fx, fy, fz], [mx, my, mz]
