@@ -184,3 +184,27 @@ def test_episode_metrics_by_hand():
     assert m == {"success": True, "final_error": 0.9, "mean_error": pytest.approx(5.9 / 3), "collision": True,
                  "min_clearance": 0.7, "command_tv": pytest.approx(0.3 + 0.2 + 0.2)}
     assert not episode_metrics(np.array([1.01]), np.array([1.0]), np.array([False]), commands[:1])["success"]
+
+
+def test_a_model_trained_for_another_horizon_is_recorded_and_refused_by_the_planner(basis, tmp_path):
+    from aquajepa.control.candidates import HORIZON
+    from aquajepa.control.planner import EnsemblePredictor, RecedingHorizonPlanner
+    from aquajepa.evaluation.closed_loop import load_checked_model
+    from aquajepa.train.checkpoint import load_world_model, read_config
+    from aquajepa.train.synthetic import SyntheticWindowDataset
+    from aquajepa.train.trainer import train_method
+
+    assert HORIZON == 5
+    windows = {k: SyntheticWindowDataset(24, (16, 24), seed=s, horizon=3) for k, s in (("train", 0), ("val", 1))}
+    out = train_method("state_only", 11, windows["train"], windows["val"], tmp_path / "k3", epochs=1,
+                       batch_size=8, progress=False)
+    assert read_config(out)["horizon"] == 3
+    model = load_world_model(out)
+    assert model.horizon == 3
+    with pytest.raises(ValueError) as info:
+        load_checked_model(out, "state_only")
+    message = str(info.value)
+    assert message == (f"checkpoint {out} was trained with horizon 3, but the planner's candidate library "
+                       f"has horizon {HORIZON}")
+    with pytest.raises(ValueError, match="trained with horizon 3, but the planner's candidate library has horizon 5"):
+        RecedingHorizonPlanner(EnsemblePredictor([model]), basis)

@@ -49,7 +49,8 @@ class Predictor(Protocol):
 
     ``__call__(inputs, candidates (B, C, K, 8), dt (B, 1) s)`` returns ``{"dv": (M, B, C, 3),
     "sonar_profile": (M, B, C, 32)}`` for M ensemble members (M = 1 for a single model).
-    ``image_size`` is the (H, W) its image inputs must have (None if it takes no images).
+    ``image_size`` is the (H, W) its image inputs must have (None if it takes no images). An
+    optional ``horizon`` attribute (K it was trained with) must equal the planner's horizon.
     """
 
     image_size: tuple[int, int] | None
@@ -61,7 +62,7 @@ class Predictor(Protocol):
 class EnsemblePredictor:
     """Stack ``predict_candidates`` of one or more world models into the (M, ...) layout.
 
-    Members must share an image size (they are seeds of one method).
+    Members must share an image size and training horizon (they are seeds of one method).
     """
 
     def __init__(self, models: Sequence) -> None:
@@ -70,8 +71,12 @@ class EnsemblePredictor:
         sizes = {tuple(m.image_size) for m in models}
         if len(sizes) != 1:
             raise ValueError(f"ensemble members have different image sizes: {sorted(sizes)}")
+        horizons = {getattr(m, "horizon", None) for m in models}
+        if len(horizons) != 1:
+            raise ValueError(f"ensemble members were trained with different horizons: {sorted(horizons, key=str)}")
         self.models = list(models)
         self.image_size: tuple[int, int] | None = sizes.pop()
+        self.horizon: int | None = horizons.pop()
 
     def __call__(self, inputs: dict[str, torch.Tensor], candidates: torch.Tensor,
                  dt: torch.Tensor) -> dict[str, torch.Tensor]:
@@ -195,6 +200,12 @@ class RecedingHorizonPlanner:
     alpha: float = RESIDUAL_ALPHA
     residual_clip: float = RESIDUAL_CLIP
     state: PlannerState | None = None
+
+    def __post_init__(self) -> None:
+        trained = getattr(self.predictor, "horizon", None)  # None: no training horizon (an oracle)
+        if trained is not None and trained != self.horizon:
+            raise ValueError(f"the predictor was trained with horizon {trained}, but the planner's candidate "
+                             f"library has horizon {self.horizon}")
 
     def reset(self, batch: int) -> None:
         """Forget everything: B environments at rest."""

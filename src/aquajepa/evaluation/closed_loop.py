@@ -191,12 +191,14 @@ def study_controllers(models_dir: str | Path | None, study: str, seeds: Sequence
 
 
 def load_checked_model(checkpoint: Path, method: str):
-    """Load a world model and check it is ``method`` and predicts ``dv`` (3) and ``sonar_profile`` (32).
+    """Load a world model and check it is ``method``, was trained with the candidate library's
+    horizon K and predicts ``dv`` (3) and ``sonar_profile`` (32).
 
     Raises ValueError naming the checkpoint otherwise.
     """
     import torch
 
+    from aquajepa.control.candidates import HORIZON
     from aquajepa.train.checkpoint import load_world_model
 
     try:
@@ -207,10 +209,13 @@ def load_checked_model(checkpoint: Path, method: str):
         raise ValueError(f"checkpoint {checkpoint} holds method {model.method!r}, expected {method!r}")
     if not callable(getattr(model, "predict_candidates", None)):
         raise ValueError(f"checkpoint {checkpoint}: model has no predict_candidates")
+    if model.horizon != HORIZON:
+        raise ValueError(f"checkpoint {checkpoint} was trained with horizon {model.horizon}, but the planner's "
+                         f"candidate library has horizon {HORIZON}")
     h, w = model.image_size
     probe = {"camera": torch.zeros(1, 3, h, w), "sonar": torch.zeros(1, 1, h, w),
              "proprio": torch.zeros(1, 15), "mask": torch.ones(1, 3)}
-    out = model.predict_candidates(probe, torch.zeros(1, 2, 5, 8), torch.full((1, 1), 0.5))
+    out = model.predict_candidates(probe, torch.zeros(1, 2, HORIZON, 8), torch.full((1, 1), 0.5))
     expected = {"dv": (1, 2, 3), "sonar_profile": (1, 2, 32)}
     for key, shape in expected.items():
         if key not in out or tuple(out[key].shape) != shape:

@@ -103,6 +103,8 @@ class WorldModel(nn.Module):
         config: the method (registry entry).
         image_size: (H, W) of camera and sonar inputs.
         proprio_mean, proprio_std: (15,) normalization of the physical proprio vector.
+        horizon: K, commands per training window (the trainer sets it from its data); recorded in
+            the checkpoint so a planner can refuse a model trained for another horizon.
         seed: training seed (-1 if unknown); kept for bookkeeping.
     """
 

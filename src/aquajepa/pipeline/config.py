@@ -32,6 +32,9 @@ FALLBACK_STUDIES = {
 REACTIVE = "reactive"  # the closed-loop controller without a learned model (never trained)
 CONTROL_DT = 0.1  # s, one control step (the simulator's 10 Hz); durations are whole steps
 PAPER_SEEDS = (11, 22, 33)
+# K of the planner's candidate library (aquajepa.control.candidates.HORIZON; mirrored here so
+# validating a preset does not import torch). The only horizon a reproduce run supports.
+PLANNER_HORIZON = 5
 
 
 class PresetError(ValueError):
@@ -184,6 +187,10 @@ class Preset(_Section):
             ticks = seconds / CONTROL_DT
             if abs(ticks - round(ticks)) > 1e-6:
                 raise ValueError(f"{key}: {seconds} s is not a whole number of {CONTROL_DT} s control steps")
+        if self.train.horizon != PLANNER_HORIZON:
+            raise ValueError(f"train.horizon: {self.train.horizon} is not supported; the planner's candidate library, "
+                             f"its 2 Hz replanning and the five-step prediction tables are defined for "
+                             f"{PLANNER_HORIZON} steps (SPEC section 6)")
         if self.data.duration / CONTROL_DT <= self.train.horizon:
             raise ValueError(f"data.duration: {self.data.duration} s holds no {self.train.horizon}-step window")
         if self.report.enabled and not (self.prediction.enabled or self.closed_loop.ensemble.enabled

@@ -120,6 +120,13 @@ def dataset_image_size(dataset: torch.utils.data.Dataset) -> tuple[int, int]:
     return int(camera.shape[-2]), int(camera.shape[-1])
 
 
+def dataset_horizon(dataset: torch.utils.data.Dataset) -> int:
+    """K, the number of commands per window (``actions`` is (K, 8)) of a window dataset."""
+    if len(dataset) == 0:  # type: ignore[arg-type]
+        raise ValueError("dataset is empty")
+    return int(dataset[0]["actions"].shape[0])
+
+
 def dataset_normalization(dataset: torch.utils.data.Dataset) -> tuple[torch.Tensor, torch.Tensor]:
     """``proprio_mean``/``proprio_std`` (15,) of a window dataset; a clear error if absent."""
     try:
@@ -185,12 +192,17 @@ def train_method(method: str, seed: int, train_dataset: torch.utils.data.Dataset
     image_size = dataset_image_size(train_dataset)
     if dataset_image_size(val_dataset) != image_size:
         raise ValueError(f"validation images {dataset_image_size(val_dataset)} differ from training {image_size}")
+    # The checkpoint records the horizon the windows really have (a planner checks it on load).
+    horizon = dataset_horizon(train_dataset)
+    if dataset_horizon(val_dataset) != horizon:
+        raise ValueError(f"validation windows have horizon {dataset_horizon(val_dataset)}, training {horizon}")
     mean, std = dataset_normalization(train_dataset)
 
     torch.manual_seed(seed)
-    model = WorldModel(config, image_size, mean, std, seed=seed).to(device_t)
+    model = WorldModel(config, image_size, mean, std, horizon=horizon, seed=seed).to(device_t)
     optimizer = make_optimizer(model, recipe.lr, recipe.weight_decay)
-    run_info = {"method": method, "seed": seed, "image_size": list(image_size), "schema_version": SCHEMA_VERSION}
+    run_info = {"method": method, "seed": seed, "image_size": list(image_size), "horizon": horizon,
+                "schema_version": SCHEMA_VERSION}
     extra_config = {"train": asdict(recipe), "torch_version": torch.__version__}
 
     history: list[dict[str, Any]] = []
