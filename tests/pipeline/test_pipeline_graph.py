@@ -209,13 +209,41 @@ def test_code_changes_change_keys(tmp_path):
     package.mkdir()
     (package / "a.py").write_text("x = 1\n")
     before = source_fingerprint([package])
-    (package / "notes.txt").write_text("not code")
-    assert source_fingerprint([package]) == before
+    (package / "__pycache__").mkdir()
+    (package / "__pycache__" / "a.cpython-311.pyc").write_bytes(b"cache")
+    (package / ".DS_Store").write_bytes(b"editor or OS state")
+    assert source_fingerprint([package]) == before  # caches and hidden files are not sources
     (package / "a.py").write_text("x = 2\n")
     after = source_fingerprint([package])
     assert after != before
     keys = [JobGraph([Job(name="j", stage="s", func=f"{FAKE}:echo", code=code)]).keys["j"] for code in (before, after)]
     assert keys[0] != keys[1]
+
+
+def test_fingerprint_covers_the_kernel_and_package_data(tmp_path, monkeypatch):
+    # A copy of the real package: editing its C++ kernel must change the training stage's
+    # fingerprint (and not the collector's), editing the topic YAML the collector's.
+    import shutil
+    from pathlib import Path
+
+    import aquajepa
+    from aquajepa.pipeline import stages
+
+    package = tmp_path / "aquajepa"
+    shutil.copytree(Path(aquajepa.__file__).parent, package, ignore=shutil.ignore_patterns("__pycache__"))
+    monkeypatch.setattr(stages, "__file__", str(package / "pipeline" / "stages.py"))
+    before = stages.stage_code_fingerprints()
+
+    kernel = package / "models" / "kernels" / "group_norm_gelu.cpp"
+    kernel.write_text(kernel.read_text() + "\n// edited\n")
+    after_kernel = stages.stage_code_fingerprints()
+    assert after_kernel["train"] != before["train"]
+    assert after_kernel["collect"] == before["collect"] and after_kernel["report"] == before["report"]
+
+    topics = next((package / "data" / "topics").glob("*.yaml"))
+    topics.write_text(topics.read_text() + "\n# edited\n")
+    after_topics = stages.stage_code_fingerprints()
+    assert after_topics["collect"] != after_kernel["collect"] and after_topics["train"] != after_kernel["train"]
 
 
 def test_projected_makespan_follows_dependencies_and_slots():

@@ -134,11 +134,32 @@ def job_key(job: Job, dep_keys: Mapping[str, str]) -> str:
     return hashlib.sha256(canonical_json(payload).encode()).hexdigest()[:20]
 
 
+# Below a source directory, everything is source except byte-code caches, compiled by-products
+# and hidden (editor, OS, tool) files: a stage builds from its .cpp kernels and .yaml data as
+# much as from its .py files, and a stray file only costs a rerun, while a missed one reuses
+# an artifact made by other code.
+_NOT_SOURCE_DIRS = frozenset({"__pycache__"})
+_NOT_SOURCE_SUFFIXES = (".pyc", ".pyo", ".so", ".pyd", ".o", "~")
+
+
+def _source_files(directory: Path) -> list[Path]:
+    """Every source file below ``directory`` (sorted; see ``_NOT_SOURCE_*``)."""
+    files = []
+    for path in directory.rglob("*"):
+        parts = path.relative_to(directory).parts
+        if any(part in _NOT_SOURCE_DIRS or part.startswith(".") for part in parts):
+            continue
+        if path.is_file() and not path.name.endswith(_NOT_SOURCE_SUFFIXES):
+            files.append(path)
+    return sorted(files)
+
+
 def source_fingerprint(directories: Iterable[Path]) -> str:
-    """sha256 (16 hex digits) over the ``*.py`` files below ``directories`` (relative names and contents)."""
+    """sha256 (16 hex digits) over every source file below ``directories`` (relative names and
+    contents): ``.py``, the C++ kernels, YAML package data and anything else except caches."""
     digest = hashlib.sha256()
     for directory in sorted(Path(d) for d in directories):
-        for path in sorted(directory.rglob("*.py")):
+        for path in _source_files(directory):
             digest.update(f"{directory.name}/{path.relative_to(directory)}\0".encode())
             digest.update(hashlib.sha256(path.read_bytes()).digest())
     return digest.hexdigest()[:16]
