@@ -134,15 +134,16 @@ def test_report_needs_an_input():
 
 def test_a_horizon_other_than_the_planners_is_refused_in_one_line():
     from aquajepa.control.candidates import HORIZON
-    from aquajepa.pipeline.config import PLANNER_HORIZON
 
-    assert PLANNER_HORIZON == HORIZON  # the mirrored constant follows the candidate library
     with pytest.raises(PresetError) as info:
         load_preset("smoke", ["train.horizon=3"])
     message = str(info.value)
     assert ": train.horizon: 3 is not supported" in message and f"defined for {HORIZON} steps" in message
     assert "\n" not in message
     assert load_preset("smoke", [f"train.horizon={HORIZON}"]).train.horizon == HORIZON
+    from aquajepa.pipeline.config import PLANNER_HORIZON
+
+    assert PLANNER_HORIZON == HORIZON  # the mirrored constant follows the candidate library
 
 
 def test_cli_rejects_a_bad_override_with_the_key_and_exit_2(tmp_path):
