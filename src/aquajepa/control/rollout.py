@@ -184,8 +184,9 @@ class ReactiveController:
 
 
 def load_checked_model(checkpoint: Path, method: str):
-    """Load a world model and check it is ``method`` and predicts the planner's heads ``dv`` (3) and
-    ``sonar_profile`` (``SONAR_PROFILE_BINS``) for candidates (B, C, ``HORIZON``, 8).
+    """Load a world model and check it is ``method``, was trained with the candidate library's horizon
+    ``HORIZON`` and predicts the planner's heads ``dv`` (3) and ``sonar_profile`` (``SONAR_PROFILE_BINS``)
+    for candidates (B, C, ``HORIZON``, 8).
 
     Raises ValueError naming the checkpoint otherwise.
     """
@@ -197,6 +198,9 @@ def load_checked_model(checkpoint: Path, method: str):
         raise ValueError(f"checkpoint {checkpoint} cannot drive the planner: {error}") from None
     if model.method != method:
         raise ValueError(f"checkpoint {checkpoint} holds method {model.method!r}, expected {method!r}")
+    if model.horizon != HORIZON:
+        raise ValueError(f"checkpoint {checkpoint} was trained with horizon {model.horizon}, but the planner's "
+                         f"candidate library has horizon {HORIZON}")
     h, w = model.image_size
     candidates = 2
     probe = {"camera": torch.zeros(1, 3, h, w), "sonar": torch.zeros(1, 1, h, w),

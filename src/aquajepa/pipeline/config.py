@@ -147,6 +147,10 @@ class Preset(_Section):
             ticks = seconds / CONTROL_DT
             if abs(ticks - round(ticks)) > 1e-6:
                 raise ValueError(f"{key}: {seconds} s is not a whole number of {CONTROL_DT} s control steps")
+        if self.train.horizon != HORIZON:
+            raise ValueError(f"train.horizon: {self.train.horizon} is not supported; the planner's candidate library, "
+                             f"its 2 Hz replanning and the five-step prediction tables are defined for "
+                             f"{HORIZON} steps (SPEC section 6)")
         if self.data.duration / CONTROL_DT <= self.train.horizon:
             raise ValueError(f"data.duration: {self.data.duration} s holds no {self.train.horizon}-step window")
         if self.report.enabled and not (self.prediction.enabled or self.closed_loop.ensemble.enabled

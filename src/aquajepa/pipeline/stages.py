@@ -43,21 +43,25 @@ TRAJECTORY_DIR = "trajectories"  # overview files inside the merged ensemble art
 STUDY_DIR = "study"  # run_study's output folder inside a closed-loop shard artifact
 MERGE_RESOURCES = JobResources(cpus=1.0, gpus=0.0)
 
-# The aquajepa subpackages whose code decides each stage's output: part of the artifact key, so
-# editing the simulator re-collects and re-evaluates, while editing the report re-makes the report.
+# The aquajepa code (stage folders and single modules, relative to the package) that decides each
+# stage's output: part of the artifact key. Each stage names the stages it is built from
+# (docs/architecture.md: imports go one way), so editing the simulator re-collects and re-runs
+# the closed loop, editing the benchmark re-runs the closed loop, and editing the report re-makes
+# only the report. The bottom modules are below every stage.
+BOTTOM_CODE = ("facts.py", "atomic.py", "progress.py", "parsing.py")
 STAGE_CODE: dict[str, tuple[str, ...]] = {
-    "collect": ("sim", "data"),
-    "train": ("data", "models", "train"),
-    "prediction": ("data", "models", "train", "evaluation"),
-    "closed_loop": ("sim", "data", "models", "train", "control", "evaluation"),
-    "report": ("evaluation",),
+    "collect": (*BOTTOM_CODE, "sim", "data"),
+    "train": (*BOTTOM_CODE, "data", "models", "train"),
+    "prediction": (*BOTTOM_CODE, "data", "models", "train", "evaluation/prediction.py"),
+    "closed_loop": (*BOTTOM_CODE, "sim", "data", "models", "train", "control", "benchmark"),
+    "report": (*BOTTOM_CODE, "benchmark", "evaluation"),
 }
 
 
 def stage_code_fingerprints(stage_code: Mapping[str, tuple[str, ...]] = STAGE_CODE) -> dict[str, str]:
     """Source fingerprint per stage (see :data:`STAGE_CODE`)."""
     package = Path(__file__).resolve().parents[1]
-    return {stage: source_fingerprint(package / sub for sub in subs if (package / sub).is_dir())
+    return {stage: source_fingerprint(package / sub for sub in subs if (package / sub).exists())
             for stage, subs in stage_code.items()}
 
 
