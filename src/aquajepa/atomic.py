@@ -3,26 +3,71 @@
 from __future__ import annotations
 
 import os
-import tempfile
+import secrets
+import stat
 from collections.abc import Callable
 from pathlib import Path
 
 
-def atomic_write(path: Path, write: Callable[[Path], None]) -> None:
+def _create_temporary(path: Path) -> tuple[int, Path]:
+    """Create ``.<name>.<random>.tmp`` beside ``path`` exclusively; return its descriptor and path.
+
+    Created with mode 0666 so that the kernel applies the umask, as for any plain ``open``
+    (``tempfile.mkstemp`` makes 0600: a published report or checkpoint others could not read).
+    """
+    while True:
+        tmp = path.parent / f".{path.name}.{secrets.token_hex(4)}.tmp"
+        try:
+            return os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_CLOEXEC", 0), 0o666), tmp
+        except FileExistsError:
+            continue
+
+
+def atomic_write(path: Path, write: Callable[[Path], None], *, fsync: bool = False) -> None:
     """Run ``write(tmp_path)`` on a temporary file next to ``path``, then rename it over ``path``.
 
     The temporary name is ``.<name>.*.tmp`` so that resumable stages can sweep torn leftovers.
+    The published file has the mode a plain ``open`` gives (0666 & ~umask, e.g. 0644), even when
+    ``write`` replaced the temporary by one of its own (safetensors does, with 0600). ``fsync``
+    flushes the data to disk before the rename (for records a crash must not leave empty).
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
+    fd, tmp = _create_temporary(path)
     try:
-        write(Path(tmp))
+        try:
+            mode = stat.S_IMODE(os.fstat(fd).st_mode)  # 0666 & ~umask, read back: no racy umask query
+        finally:
+            os.close(fd)
+        write(tmp)
+        if stat.S_IMODE(os.stat(tmp).st_mode) != mode:
+            os.chmod(tmp, mode)
+        if fsync:
+            with open(tmp, "rb") as handle:
+                os.fsync(handle.fileno())
         os.replace(tmp, path)
     except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+        tmp.unlink(missing_ok=True)
         raise
+
+
+def atomic_write_text(path: Path, text: str, *, fsync: bool = False) -> None:
+    """Write ``text`` (UTF-8) to ``path`` through :func:`atomic_write`."""
+    atomic_write(Path(path), lambda tmp: tmp.write_text(text, encoding="utf-8"), fsync=fsync)
+
+
+def make_temporary_dir(parent: Path, prefix: str) -> Path:
+    """Create a new folder ``<prefix><random>`` in ``parent`` with the umask's mode (0777 & ~umask).
+
+    For a folder built aside and then renamed into place (``tempfile.mkdtemp`` makes 0700).
+    """
+    while True:
+        candidate = Path(parent) / f"{prefix}{secrets.token_hex(4)}"
+        try:
+            candidate.mkdir()
+            return candidate
+        except FileExistsError:
+            continue
 
 
 # Temporary names a killed write can leave behind: this module's ``.<name>.<random>.tmp``, and

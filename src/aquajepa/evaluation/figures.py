@@ -7,8 +7,6 @@ is seeded and PDF creation dates are left out.
 
 from __future__ import annotations
 
-import os
-import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -19,6 +17,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Rectangle
 
+from aquajepa.atomic import atomic_write
 from aquajepa.evaluation.stats import ordered_levels
 from aquajepa.evaluation.tables import level_label, method_label
 
@@ -51,16 +50,9 @@ def save_figure(figure: Figure, stem: str | Path) -> list[Path]:
     png, pdf = stem.parent / f"{stem.name}.png", stem.parent / f"{stem.name}.pdf"
     options = {"png": {"dpi": PNG_DPI, "metadata": {"Software": None}},
                "pdf": {"metadata": {"CreationDate": None, "Creator": None, "Producer": None}}}
-    for path in (png, pdf):
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-        os.close(fd)
-        try:
-            fmt = path.suffix[1:]
-            figure.savefig(tmp, format=fmt, bbox_inches="tight", **options[fmt])
-            os.replace(tmp, path)  # never a half-written figure under the final name
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+    for path in (png, pdf):  # never a half-written figure under the final name
+        fmt = path.suffix[1:]
+        atomic_write(path, lambda tmp, fmt=fmt: figure.savefig(tmp, format=fmt, bbox_inches="tight", **options[fmt]))
     return [png, pdf]
 
 

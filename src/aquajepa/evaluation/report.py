@@ -56,6 +56,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from aquajepa.atomic import atomic_write_text, make_temporary_dir
 from aquajepa.evaluation import figures, stats, tables
 from aquajepa.evaluation.report_paper import (
     PAPER_CITATION,
@@ -544,7 +545,7 @@ def _build(ctx: _Context) -> None:
     seedwise = _seedwise_section(ctx, _load_records(ctx, SEEDWISE_PATH, "seedwise"))
     trajectories = _trajectory_section(ctx)
     page = _page(ctx, [run, prediction, ensemble, seedwise, trajectories])
-    tables.atomic_write_text(ctx.out_dir / "index.html", page)
+    atomic_write_text(ctx.out_dir / "index.html", page)
 
 
 def write_report(run_dir: str | Path, *, out_dir: str | Path | None = None, n_draws: int = 10_000,
@@ -571,7 +572,7 @@ def write_report(run_dir: str | Path, *, out_dir: str | Path | None = None, n_dr
         out_dir.mkdir(parents=True, exist_ok=True)
         _build(_Context(run_dir=run_dir, out_dir=out_dir, n_draws=n_draws, seed=seed))
         return out_dir / "index.html"
-    build = Path(tempfile.mkdtemp(prefix=".report-build-", dir=run_dir))
+    build = make_temporary_dir(run_dir, ".report-build-")  # the published report/: not mkdtemp's 0700
     try:
         _build(_Context(run_dir=run_dir, out_dir=build, n_draws=n_draws, seed=seed))
         _swap_in(build, run_dir / REPORT_DIR)

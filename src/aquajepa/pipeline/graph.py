@@ -25,7 +25,6 @@ import re
 import shutil
 import socket
 import sys
-import tempfile
 import time
 import traceback
 import warnings
@@ -33,6 +32,7 @@ from collections.abc import Callable, Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
+from aquajepa.atomic import atomic_write_text as _atomic_write_text
 from aquajepa.atomic import remove_torn_temporaries
 
 GRAPH_SCHEMA = 1  # bump to invalidate every artifact key when the artifact layout changes
@@ -40,8 +40,6 @@ RECORD_NAME = "_job.json"
 ARTIFACTS = "artifacts"
 WORK = ".work"
 LOGS = "logs"
-_UMASK = os.umask(0)
-os.umask(_UMASK)
 
 
 class GraphError(ValueError):
@@ -214,21 +212,9 @@ def read_record(run_dir: Path, key: str) -> dict[str, Any]:
 
 
 def atomic_write_text(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` via a temporary file in the same directory and ``os.replace``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        os.fchmod(fd, 0o666 & ~_UMASK)  # mkstemp makes 0600; published files get the usual mode
-        with os.fdopen(fd, "w") as handle:
-            handle.write(text)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
+    """Write ``text`` to ``path`` via a temporary file in the same directory, fsync and ``os.replace``
+    (mode 0666 & ~umask, see :func:`aquajepa.atomic.atomic_write`)."""
+    _atomic_write_text(path, text, fsync=True)
 
 
 def atomic_symlink(target: Path, link: Path) -> None:

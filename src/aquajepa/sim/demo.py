@@ -12,6 +12,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.patches import Circle, Polygon  # noqa: E402
 
+from aquajepa.atomic import atomic_write  # noqa: E402
 from aquajepa.sim.env import UnderwaterEnv  # noqa: E402
 from aquajepa.sim.scenarios import JERLOV_LEVELS, factorial_scenarios  # noqa: E402
 from aquajepa.sim.scene import EVALUATION_LAYOUTS, Layout  # noqa: E402
@@ -72,8 +73,8 @@ def contact_sheet(out_path: Path, sensors: SensorConfig | None = None) -> Path:
             cam_ax.set_title(f"{layout}, Jerlov {jerlov:.2f}", fontsize=9)
             draw_sonar_fan(sonar_ax, obs["sonar"], sensors)
     fig.tight_layout()
-    out_path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out_path, dpi=90)
+    out_path = Path(out_path)  # format from the final name: the temporary's suffix is .tmp
+    atomic_write(out_path, lambda tmp: fig.savefig(tmp, format=out_path.suffix[1:] or "png", dpi=90))
     plt.close(fig)
     return out_path
 
@@ -117,8 +118,7 @@ def episode_animation(out_path: Path, layout: str = "open_arc", jerlov: float = 
             frames.append(Image.fromarray(np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()))
     plt.close(fig)
     env.close()
-    out_path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out_path.with_suffix(".tmp.gif")
-    frames[0].save(tmp, save_all=True, append_images=frames[1:], duration=200, loop=0)
-    tmp.replace(out_path)
+    out_path = Path(out_path)
+    atomic_write(out_path, lambda tmp: frames[0].save(tmp, format="GIF", save_all=True, append_images=frames[1:],
+                                                      duration=200, loop=0))
     return out_path
