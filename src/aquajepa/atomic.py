@@ -46,8 +46,10 @@ def atomic_write(path: Path, write: Callable[[Path], None], *, fsync: bool = Fal
             with open(tmp, "rb") as handle:
                 os.fsync(handle.fileno())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as error:
         tmp.unlink(missing_ok=True)
+        if isinstance(error, OSError) and error.filename in (None, str(tmp)):
+            error.filename = str(path)  # a full disk while writing: name the file the user asked for
         raise
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import typer
 
+from aquajepa import cli_errors
 from aquajepa.control import commands as control_commands
 from aquajepa.data import commands as data_commands
 from aquajepa.evaluation import commands as evaluation_commands
@@ -20,6 +21,7 @@ app = typer.Typer(no_args_is_help=True, add_completion=False,
 for stage in (sim_commands, data_commands, models_commands, train_commands, control_commands,
               evaluation_commands, pipeline_commands):
     stage.register(app)
+cli_errors.install(app)  # a refused path or a full disk: one line and exit 2 / 1, never a traceback
 
 
 @app.command("version")

@@ -7,6 +7,8 @@ from typing import Annotated
 
 import typer
 
+from aquajepa.cli_errors import cap_workers, check_output_dir, check_output_file
+
 
 def register(app: typer.Typer) -> None:
     """Add this stage's sub-commands to ``app``."""
@@ -31,6 +33,8 @@ def register(app: typer.Typer) -> None:
         """Run the paired closed-loop benchmark: every controller of a study on every scenario."""
         from aquajepa.evaluation.closed_loop import parse_image_size, parse_seeds, run_study
 
+        check_output_dir(out)
+        workers = cap_workers(workers)
         try:
             size = parse_image_size(image_size) if image_size else None
             seed_list = parse_seeds(seeds)
@@ -55,6 +59,7 @@ def register(app: typer.Typer) -> None:
         """Top-down plot of one scenario with every controller's path, obstacles, goal and radius."""
         from aquajepa.evaluation.trajectory_plot import plot_scenario
 
+        check_output_file(out)
         try:
             plot_scenario(results, scenario, out)
         except ValueError as error:
@@ -78,6 +83,7 @@ def register(app: typer.Typer) -> None:
         from aquajepa.evaluation.trajectory_plot import record_episode_video
         from aquajepa.sim import factorial_scenarios
 
+        check_output_file(out)
         try:
             chosen = [s for s in factorial_scenarios(replicates) if s.scenario_id == scenario]
             if not chosen:

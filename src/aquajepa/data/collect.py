@@ -50,7 +50,7 @@ class CollectConfig:
         if self.episodes < 1:
             raise ValueError(f"episodes must be >= 1, got {self.episodes}")
         ticks = self.duration / CONTROL_DT
-        if self.duration <= 0 or abs(ticks - round(ticks)) > 1e-6:
+        if not math.isfinite(self.duration) or self.duration <= 0 or abs(ticks - round(ticks)) > 1e-6:
             raise ValueError(f"duration must be a positive multiple of {CONTROL_DT} s, got {self.duration}")
         if len(self.image_size) != 2 or min(self.image_size) < 8:
             raise ValueError(f"image_size must be (H, W) with both >= 8, got {self.image_size}")

@@ -10,6 +10,8 @@ from pathlib import Path
 
 import typer
 
+from aquajepa.cli_errors import EXIT_INVALID, cap_workers, check_output_dir, positive_finite
+
 
 def _parse_size(text: str) -> tuple[int, int]:
     try:
@@ -38,7 +40,8 @@ def register(app: typer.Typer) -> None:
                                             "[default: 150, or the preset's]."),
         workers: int = typer.Option(2, "--workers", help="Parallel simulator processes."),
         image_size: str | None = typer.Option(None, "--image-size", help="Camera HxW in pixels [default: 96x128]."),
-        duration: float | None = typer.Option(None, "--duration", help="Seconds per episode, 10 Hz ticks [default: 30]."),
+        duration: float | None = typer.Option(None, "--duration", callback=positive_finite,
+                                              help="Seconds per episode, 10 Hz ticks [default: 30]."),
         seed: int | None = typer.Option(None, "--seed", help="Base seed of scenarios, policy and splits [default: 0]."),
         max_attempts: int = typer.Option(3, "--max-attempts", help="Tries per episode before it is failed."),
         progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
@@ -47,6 +50,8 @@ def register(app: typer.Typer) -> None:
         from aquajepa.data.collect import CollectConfig, collect
         from aquajepa.data.store import StoreError
 
+        check_output_dir(out)
+        workers = cap_workers(workers)
         sizes = {"episodes": 150, "duration": 30.0, "image_size": (96, 128), "seed": 0}  # the paper's corpus
         if preset is not None:
             from aquajepa.pipeline.config import PresetError, load_preset
@@ -54,7 +59,7 @@ def register(app: typer.Typer) -> None:
             try:
                 data = load_preset(preset).data
             except PresetError as exc:
-                _fail(str(exc))
+                _fail(str(exc), code=EXIT_INVALID)
             sizes = {"episodes": data.episodes, "duration": data.duration,
                      "image_size": tuple(data.image_size), "seed": data.seed}
         try:
@@ -63,6 +68,9 @@ def register(app: typer.Typer) -> None:
                 duration=sizes["duration"] if duration is None else duration,
                 image_size=sizes["image_size"] if image_size is None else _parse_size(image_size),
                 seed=sizes["seed"] if seed is None else seed, max_attempts=max_attempts)
+        except ValueError as exc:  # an option out of range: invalid input
+            _fail(str(exc), code=EXIT_INVALID)
+        try:
             summary = collect(config, out, workers=workers, progress=progress)
         except (StoreError, ValueError) as exc:
             _fail(str(exc))
@@ -128,15 +136,18 @@ def register(app: typer.Typer) -> None:
         bags: list[Path] = typer.Argument(..., help="ROS 1 .bag files or ROS 2 bag directories."),
         out: Path = typer.Option(..., "--out", help="Store directory (created or extended)."),
         topics: Path | None = typer.Option(None, "--topics", help="Topic map YAML (default: Stonefish BlueROV2)."),
-        tolerance: float | None = typer.Option(None, "--tolerance", help="Max sample age / gap in s (map default)."),
+        tolerance: float | None = typer.Option(None, "--tolerance", callback=positive_finite,
+                                               help="Max sample age / gap in s (map default)."),
         split: str | None = typer.Option(None, "--split", help="train/val/test for all bags (default 80/10/10)."),
-        episode_duration: float | None = typer.Option(None, "--episode-duration", help="Cut bags into episodes of s."),
+        episode_duration: float | None = typer.Option(None, "--episode-duration", callback=positive_finite,
+                                                      help="Cut bags into episodes of s."),
         seed: int = typer.Option(0, "--seed", help="Seed of the split assignment."),
     ) -> None:
         """Import bags into the episode schema, resampled to 10 Hz; fails closed naming topic and time."""
         from aquajepa.data.rosbag import import_bags, load_topic_map
         from aquajepa.data.store import StoreError
 
+        check_output_dir(out)
         try:
             topic_map = load_topic_map(topics, tolerance_s=tolerance)
             written = import_bags(bags, out, topic_map, split=split, seed=seed, episode_duration=episode_duration)

@@ -16,6 +16,7 @@ from typing import Any
 import typer
 import yaml
 
+from aquajepa.cli_errors import available_cpus, cap_workers, check_output_dir
 from aquajepa.pipeline.config import Preset, PresetError, load_preset
 from aquajepa.pipeline.executors import RunResult, make_executor, run_graph
 from aquajepa.pipeline.graph import ARTIFACTS, LOGS, WORK, JobGraph, artifact_exists, atomic_write_text
@@ -154,7 +155,7 @@ def register(app: typer.Typer) -> None:
         executor: str = typer.Option("local", "--executor", help="local (process pool) or ray."),
         address: str = typer.Option(None, "--address", help="Ray cluster address (auto, host:6379, "
                                     "ray://host:10001); default starts a local Ray."),
-        workers: int = typer.Option(max(1, (os.cpu_count() or 1)), "--workers", "-w",
+        workers: int = typer.Option(available_cpus(), "--workers", "-w",
                                     help="Local worker processes (= CPU slots); with a local Ray, its CPUs."),
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress display; print failures and "
                                    "the report path only."),
@@ -168,8 +169,9 @@ def register(app: typer.Typer) -> None:
         """
         if executor not in ("local", "ray"):
             raise typer.BadParameter(f"must be 'local' or 'ray', got {executor!r}", param_hint="--executor")
-        if workers < 1:
-            raise typer.BadParameter(f"must be >= 1, got {workers}", param_hint="--workers")
+        # Capped at this machine's CPUs, except on a remote Ray cluster, which has its own.
+        workers = cap_workers(workers, local=executor == "local" or address is None)
+        check_output_dir(out)
         try:
             config = load_preset(preset, overrides)
         except PresetError as exc:

@@ -70,8 +70,9 @@ Seconds = Annotated[float, Field(gt=0)]
 
 
 class _Section(BaseModel):
-    # strict: a YAML string "6" is not silently an int; extra="forbid": a typo is an error.
-    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
+    # strict: a YAML string "6" is not silently an int; extra="forbid": a typo is an error;
+    # allow_inf_nan=False: `.inf` or `.nan` (YAML floats) is no duration, rate or weight.
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True, allow_inf_nan=False)
 
 
 class Resources(_Section):

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import typer
 
+from aquajepa.cli_errors import check_output_dir, nonnegative_finite, positive_finite
 from aquajepa.models.registry import DEFAULT_SEEDS
 
 
@@ -48,8 +49,8 @@ def register(app: typer.Typer) -> None:
         epochs: int = typer.Option(18, min=1, help="AdamW epochs (paper: 18)"),
         batch_size: int = typer.Option(64, min=1),
         image_size: str = typer.Option("96x128", help="model image size HxW"),
-        lr: float = typer.Option(3e-4),
-        weight_decay: float = typer.Option(1e-4),
+        lr: float = typer.Option(3e-4, callback=positive_finite),
+        weight_decay: float = typer.Option(1e-4, callback=nonnegative_finite),
         amp: bool = typer.Option(True, help="bf16 autocast"),
         device: str = typer.Option("cpu"),
         threads: int = typer.Option(0, help="torch threads (0 = torch default)"),
@@ -66,6 +67,7 @@ def register(app: typer.Typer) -> None:
         size = parse_image_size(image_size)
         if not data.exists():
             raise typer.BadParameter(f"data store {data} does not exist", param_hint="--data")
+        check_output_dir(out)
 
         from aquajepa.data.windows import WindowDataset
         from aquajepa.train.trainer import NonFiniteLossError, train_method
@@ -97,6 +99,7 @@ def register(app: typer.Typer) -> None:
         from aquajepa.evaluation.prediction import CONDITIONS, evaluate_prediction, summarize_prediction
         from aquajepa.train.checkpoint import CheckpointError, atomic_write, read_config
 
+        check_output_dir(out)
         conditions = condition or list(CONDITIONS)
         unknown = [c for c in conditions if c not in CONDITIONS]
         if unknown:
