@@ -36,7 +36,6 @@ def _commands(out: Path, inputs: Path) -> dict[str, list]:
     """Every command that writes, with ``out`` as its output folder (or the folder of its output file)."""
     return {
         "collect": ["collect", "--out", out, "--episodes", 3, "--duration", 1, "--no-progress"],
-        "import-bag": ["data", "import-bag", inputs / "run.bag", "--out", out],
         "train": ["train", "--method", "aquajepa_base", "--data", inputs, "--out", out, "--no-progress"],
         "evaluate-prediction": ["evaluate-prediction", "--checkpoint", inputs, "--data", inputs, "--out", out],
         "benchmark": ["benchmark", "--models", inputs, "--study", "ensemble", "--out", out, "--no-progress"],

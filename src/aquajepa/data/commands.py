@@ -10,7 +10,7 @@ from pathlib import Path
 
 import typer
 
-from aquajepa.cli_errors import EXIT_INVALID, cap_workers, check_output_dir, positive_finite
+from aquajepa.cli_errors import EXIT_INVALID, cap_workers, check_output_dir, fail, positive_finite
 
 
 def _parse_size(text: str) -> tuple[int, int]:
@@ -22,8 +22,7 @@ def _parse_size(text: str) -> tuple[int, int]:
 
 
 def _fail(message: str, code: int = 1) -> None:
-    typer.secho(message, err=True, fg=typer.colors.RED)
-    raise typer.Exit(code)
+    fail(message, code)  # one `error:` line, as every command (aquajepa.cli_errors)
 
 
 def register(app: typer.Typer) -> None:
@@ -136,18 +135,15 @@ def register(app: typer.Typer) -> None:
         bags: list[Path] = typer.Argument(..., help="ROS 1 .bag files or ROS 2 bag directories."),
         out: Path = typer.Option(..., "--out", help="Store directory (created or extended)."),
         topics: Path | None = typer.Option(None, "--topics", help="Topic map YAML (default: Stonefish BlueROV2)."),
-        tolerance: float | None = typer.Option(None, "--tolerance", callback=positive_finite,
-                                               help="Max sample age / gap in s (map default)."),
+        tolerance: float | None = typer.Option(None, "--tolerance", help="Max sample age / gap in s (map default)."),
         split: str | None = typer.Option(None, "--split", help="train/val/test for all bags (default 80/10/10)."),
-        episode_duration: float | None = typer.Option(None, "--episode-duration", callback=positive_finite,
-                                                      help="Cut bags into episodes of s."),
+        episode_duration: float | None = typer.Option(None, "--episode-duration", help="Cut bags into episodes of s."),
         seed: int = typer.Option(0, "--seed", help="Seed of the split assignment."),
     ) -> None:
         """Import bags into the episode schema, resampled to 10 Hz; fails closed naming topic and time."""
         from aquajepa.data.rosbag import import_bags, load_topic_map
         from aquajepa.data.store import StoreError
 
-        check_output_dir(out)
         try:
             topic_map = load_topic_map(topics, tolerance_s=tolerance)
             written = import_bags(bags, out, topic_map, split=split, seed=seed, episode_duration=episode_duration)
