@@ -76,12 +76,14 @@ class FakeMachine:
             _executable(self.bin / tool, "#!/bin/sh\nexit 0\n")
 
     def run(self, *args: str, uid: int = 0, installed: str = "libosmesa6", headers: bool = True,
-            ensurepip: bool = True, update_rc: int = 0) -> subprocess.CompletedProcess[str]:
+            ensurepip: bool = True, update_rc: int = 0, python: bool = True) -> subprocess.CompletedProcess[str]:
         (self.include / "Python.h").unlink(missing_ok=True)
         if headers:
             (self.include / "Python.h").write_text("/* fake */\n")
-        _executable(self.bin / "python3.11", f"#!{sys.executable}\n" + FAKE_PYTHON.format(
-            log=str(self.log), include=str(self.include), hide_ensurepip=not ensurepip))
+        (self.bin / "python3.11").unlink(missing_ok=True)
+        if python:
+            _executable(self.bin / "python3.11", f"#!{sys.executable}\n" + FAKE_PYTHON.format(
+                log=str(self.log), include=str(self.include), hide_ensurepip=not ensurepip))
         env = {"PATH": str(self.bin), "FAKE_UID": str(uid), "FAKE_INSTALLED": installed,
                "FAKE_UPDATE_RC": str(update_rc), "HOME": str(self.root)}
         return subprocess.run([shutil.which("bash"), str(self.repo / "setup.sh"), "--system-only", *args],
@@ -141,6 +143,13 @@ def test_nothing_missing_calls_no_apt_get(machine: FakeMachine, uid: int) -> Non
         assert done.returncode == 0, done.stderr
         assert done.stderr == ""
     assert machine.calls() == []
+
+
+def test_no_python_at_all_installs_debian_python(machine: FakeMachine) -> None:
+    machine.provide("g++")
+    done = machine.run(uid=0, python=False)
+    assert done.returncode == 0, done.stderr
+    assert machine.calls() == _expected_calls("python3 python3-dev python3-venv", uid=0)
 
 
 def test_chromium_only_with_dev(machine: FakeMachine) -> None:
