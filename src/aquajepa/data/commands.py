@@ -10,6 +10,8 @@ from pathlib import Path
 
 import typer
 
+from aquajepa.cli_errors import EXIT_INVALID, cap_workers, check_output_dir, fail, positive_finite
+
 
 def _parse_size(text: str) -> tuple[int, int]:
     try:
@@ -20,8 +22,7 @@ def _parse_size(text: str) -> tuple[int, int]:
 
 
 def _fail(message: str, code: int = 1) -> None:
-    typer.secho(message, err=True, fg=typer.colors.RED)
-    raise typer.Exit(code)
+    fail(message, code)  # one `error:` line, as every command (aquajepa.cli_errors)
 
 
 def register(app: typer.Typer) -> None:
@@ -38,7 +39,8 @@ def register(app: typer.Typer) -> None:
                                             "[default: 150, or the preset's]."),
         workers: int = typer.Option(2, "--workers", help="Parallel simulator processes."),
         image_size: str | None = typer.Option(None, "--image-size", help="Camera HxW in pixels [default: 96x128]."),
-        duration: float | None = typer.Option(None, "--duration", help="Seconds per episode, 10 Hz ticks [default: 30]."),
+        duration: float | None = typer.Option(None, "--duration", callback=positive_finite,
+                                              help="Seconds per episode, 10 Hz ticks [default: 30]."),
         seed: int | None = typer.Option(None, "--seed", help="Base seed of scenarios, policy and splits [default: 0]."),
         max_attempts: int = typer.Option(3, "--max-attempts", help="Tries per episode before it is failed."),
         progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
@@ -47,6 +49,8 @@ def register(app: typer.Typer) -> None:
         from aquajepa.data.collect import CollectConfig, collect
         from aquajepa.data.store import StoreError
 
+        check_output_dir(out)
+        workers = cap_workers(workers)
         sizes = {"episodes": 150, "duration": 30.0, "image_size": (96, 128), "seed": 0}  # the paper's corpus
         if preset is not None:
             from aquajepa.pipeline.config import PresetError, load_preset
@@ -54,7 +58,7 @@ def register(app: typer.Typer) -> None:
             try:
                 data = load_preset(preset).data
             except PresetError as exc:
-                _fail(str(exc))
+                _fail(str(exc), code=EXIT_INVALID)
             sizes = {"episodes": data.episodes, "duration": data.duration,
                      "image_size": tuple(data.image_size), "seed": data.seed}
         try:
@@ -63,6 +67,9 @@ def register(app: typer.Typer) -> None:
                 duration=sizes["duration"] if duration is None else duration,
                 image_size=sizes["image_size"] if image_size is None else _parse_size(image_size),
                 seed=sizes["seed"] if seed is None else seed, max_attempts=max_attempts)
+        except ValueError as exc:  # an option out of range: invalid input
+            _fail(str(exc), code=EXIT_INVALID)
+        try:
             summary = collect(config, out, workers=workers, progress=progress)
         except (StoreError, ValueError) as exc:
             _fail(str(exc))
