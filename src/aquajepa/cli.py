@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import typer
 
+from aquajepa import cli_errors
 from aquajepa.benchmark import commands as benchmark_commands
 from aquajepa.data import commands as data_commands
 from aquajepa.evaluation import commands as evaluation_commands
@@ -22,6 +23,7 @@ sim_commands.register(app)
 data_commands.register(app, preset_data=preset_data)  # presets are the pipeline's; the data stage gets a reader
 for stage in (models_commands, train_commands, benchmark_commands, evaluation_commands, pipeline_commands):
     stage.register(app)
+cli_errors.install(app)  # a refused path or a full disk: one line and exit 2 / 1, never a traceback
 
 
 @app.command("version")

@@ -8,6 +8,7 @@ from typing import Annotated
 
 import typer
 
+from aquajepa.cli_errors import cap_workers, check_output_dir, check_output_file
 from aquajepa.facts import TRAINING_SEEDS
 
 TRAINING_SEEDS_TEXT = ",".join(map(str, TRAINING_SEEDS))
@@ -36,6 +37,8 @@ def register(app: typer.Typer) -> None:
         from aquajepa.benchmark.runner import run_study
         from aquajepa.parsing import parse_image_size, parse_seeds
 
+        check_output_dir(out)
+        workers = cap_workers(workers)
         try:
             size = parse_image_size(image_size) if image_size else None
             seed_list = parse_seeds(seeds)
@@ -60,6 +63,7 @@ def register(app: typer.Typer) -> None:
         """Top-down plot of one scenario with every controller's path, obstacles, goal and radius."""
         from aquajepa.benchmark.plots import plot_scenario
 
+        check_output_file(out)
         try:
             plot_scenario(results, scenario, out)
         except ValueError as error:
@@ -83,6 +87,7 @@ def register(app: typer.Typer) -> None:
         from aquajepa.parsing import parse_image_size
         from aquajepa.sim import factorial_scenarios
 
+        check_output_file(out)
         try:
             chosen = [s for s in factorial_scenarios(replicates) if s.scenario_id == scenario]
             if not chosen:

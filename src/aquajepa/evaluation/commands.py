@@ -7,6 +7,8 @@ from pathlib import Path
 
 import typer
 
+from aquajepa.cli_errors import check_output_dir
+
 
 def find_checkpoints(paths: list[Path]) -> list[Path]:
     """Checkpoint directories among ``paths``: each path itself if it holds a config.json, else
@@ -42,6 +44,7 @@ def register(app: typer.Typer) -> None:
         from aquajepa.evaluation.prediction import CONDITIONS, evaluate_prediction, summarize_prediction
         from aquajepa.train.checkpoint import CheckpointError, read_config
 
+        check_output_dir(out)
         conditions = condition or list(CONDITIONS)
         unknown = [c for c in conditions if c not in CONDITIONS]
         if unknown:

@@ -47,8 +47,9 @@ MERGE_RESOURCES = JobResources(cpus=1.0, gpus=0.0)
 # stage's output: part of the artifact key. Each stage names the stages it is built from
 # (docs/architecture.md: imports go one way), so editing the simulator re-collects and re-runs
 # the closed loop, editing the benchmark re-runs the closed loop, and editing the report re-makes
-# only the report. The bottom modules are below every stage.
-BOTTOM_CODE = ("facts.py", "atomic.py", "progress.py", "parsing.py")
+# only the report. The bottom modules the stages run on are below every stage (not the commands'
+# option parsing and error lines: parsing.py, cli_errors.py).
+BOTTOM_CODE = ("facts.py", "atomic.py", "progress.py")
 STAGE_CODE: dict[str, tuple[str, ...]] = {
     "collect": (*BOTTOM_CODE, "sim", "data"),
     "train": (*BOTTOM_CODE, "data", "models", "train"),

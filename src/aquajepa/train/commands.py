@@ -6,6 +6,7 @@ from pathlib import Path
 
 import typer
 
+from aquajepa.cli_errors import check_output_dir, nonnegative_finite, positive_finite
 from aquajepa.facts import TRAINING_SEEDS
 from aquajepa.parsing import parse_image_size
 from aquajepa.train.config import TrainConfig
@@ -34,8 +35,8 @@ def register(app: typer.Typer) -> None:
         epochs: int = typer.Option(RECIPE.epochs, min=1, help="AdamW epochs (paper: 18)"),
         batch_size: int = typer.Option(RECIPE.batch_size, min=1),
         image_size: str = typer.Option("96x128", help="model image size HxW"),
-        learning_rate: float = typer.Option(RECIPE.learning_rate, "--learning-rate", "--lr"),
-        weight_decay: float = typer.Option(RECIPE.weight_decay),
+        learning_rate: float = typer.Option(RECIPE.learning_rate, "--lr", callback=positive_finite),
+        weight_decay: float = typer.Option(RECIPE.weight_decay, callback=nonnegative_finite),
         amp: bool = typer.Option(RECIPE.amp, help="bf16 autocast"),
         device: str = typer.Option("cpu"),
         threads: int = typer.Option(0, help="torch threads (0 = torch default)"),
@@ -52,6 +53,7 @@ def register(app: typer.Typer) -> None:
         size = image_size_option(image_size)
         if not data.exists():
             raise typer.BadParameter(f"data store {data} does not exist", param_hint="--data")
+        check_output_dir(out)
 
         from aquajepa.data.windows import WindowDataset
         from aquajepa.train.trainer import NonFiniteLossError, train_method
