@@ -10,13 +10,12 @@ import pytest
 import torch
 from matplotlib.figure import Figure
 
-from aquajepa.atomic import atomic_write
+from aquajepa.atomic import atomic_write, atomic_write_text
 from aquajepa.evaluation.figures import save_figure
 from aquajepa.evaluation.report import write_report
 from aquajepa.evaluation.report_synthetic import synthetic_prediction_metrics
 from aquajepa.models.registry import get
 from aquajepa.models.world_model import WorldModel
-from aquajepa.pipeline.graph import atomic_write_text
 from aquajepa.train.checkpoint import save_checkpoint
 
 # umask -> (file mode, folder mode)

@@ -1,12 +1,22 @@
-"""Atomic file writes shared by every stage: a reader never sees a half-written file."""
+"""The one atomic file writer of every stage: a reader never sees a half-written file.
+
+Forms: :func:`atomic_write` (a callback writes a temporary path: Parquet, safetensors, figures,
+``torch.save``), :func:`atomic_write_text`, :func:`atomic_write_json` and :func:`atomic_write_bytes`.
+Each writes ``.<name>.<random>.tmp`` beside the target, gives it the mode a plain ``open`` gives
+(0666 & ~umask), fsyncs it, renames it over the target and fsyncs the folder, so that after a
+crash the target is the old file or the whole new one. Bottom layer: imports no stage.
+"""
 
 from __future__ import annotations
 
+import contextlib
+import json
 import os
 import secrets
 import stat
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 
 def _create_temporary(path: Path) -> tuple[int, Path]:
@@ -23,13 +33,24 @@ def _create_temporary(path: Path) -> tuple[int, Path]:
             continue
 
 
-def atomic_write(path: Path, write: Callable[[Path], None], *, fsync: bool = False) -> None:
+def _fsync_folder(folder: Path) -> None:
+    """Make a rename in ``folder`` durable (a no-op where the file system cannot fsync folders)."""
+    with contextlib.suppress(OSError):
+        fd = os.open(folder, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
+def atomic_write(path: str | os.PathLike[str], write: Callable[[Path], object], *, fsync: bool = True) -> None:
     """Run ``write(tmp_path)`` on a temporary file next to ``path``, then rename it over ``path``.
 
     The temporary name is ``.<name>.*.tmp`` so that resumable stages can sweep torn leftovers.
     The published file has the mode a plain ``open`` gives (0666 & ~umask, e.g. 0644), even when
     ``write`` replaced the temporary by one of its own (safetensors does, with 0600). ``fsync``
-    flushes the data to disk before the rename (for records a crash must not leave empty).
+    (default) flushes the data to disk before the rename and the rename after it, so a crash
+    never leaves an empty or lost file; ``write``'s return value is ignored.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -46,6 +67,8 @@ def atomic_write(path: Path, write: Callable[[Path], None], *, fsync: bool = Fal
             with open(tmp, "rb") as handle:
                 os.fsync(handle.fileno())
         os.replace(tmp, path)
+        if fsync:
+            _fsync_folder(path.parent)
     except BaseException as error:
         tmp.unlink(missing_ok=True)
         if isinstance(error, OSError) and error.filename in (None, str(tmp)):
@@ -53,9 +76,21 @@ def atomic_write(path: Path, write: Callable[[Path], None], *, fsync: bool = Fal
         raise
 
 
-def atomic_write_text(path: Path, text: str, *, fsync: bool = False) -> None:
+def atomic_write_text(path: str | os.PathLike[str], text: str, *, fsync: bool = True) -> None:
     """Write ``text`` (UTF-8) to ``path`` through :func:`atomic_write`."""
-    atomic_write(Path(path), lambda tmp: tmp.write_text(text, encoding="utf-8"), fsync=fsync)
+    atomic_write(path, lambda tmp: tmp.write_text(text, encoding="utf-8"), fsync=fsync)
+
+
+def atomic_write_bytes(path: str | os.PathLike[str], data: bytes, *, fsync: bool = True) -> None:
+    """Write ``data`` to ``path`` through :func:`atomic_write`."""
+    atomic_write(path, lambda tmp: tmp.write_bytes(data), fsync=fsync)
+
+
+def atomic_write_json(path: str | os.PathLike[str], data: Any, *, indent: int | None = 2, sort_keys: bool = False,
+                      default: Callable[[Any], Any] | None = None, fsync: bool = True) -> None:
+    """Write ``json.dumps(data, indent=indent, sort_keys=sort_keys, default=default)`` (NaN and
+    infinities as JavaScript's literals, Python's default) to ``path`` through :func:`atomic_write`."""
+    atomic_write_text(path, json.dumps(data, indent=indent, sort_keys=sort_keys, default=default), fsync=fsync)
 
 
 def make_temporary_dir(parent: Path, prefix: str) -> Path:

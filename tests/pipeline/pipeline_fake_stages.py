@@ -17,7 +17,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from aquajepa.pipeline.graph import TaskContext, atomic_write_text
+from aquajepa.atomic import atomic_write_text
+from aquajepa.pipeline.graph import TaskContext
 from aquajepa.pipeline.stages import PREDICTION_TABLE, RECORDS_TABLE, STORE_DIR
 
 MODULE = "pipeline_fake_stages"

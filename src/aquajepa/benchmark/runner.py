@@ -14,7 +14,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from aquajepa.atomic import atomic_write
+from aquajepa.atomic import atomic_write, atomic_write_json
 from aquajepa.benchmark.plan import plan_batches, scenario_factors
 from aquajepa.benchmark.shards import ShardStore, controller_fingerprint
 from aquajepa.benchmark.studies import ControllerSpec, controller_keys, study_controllers
@@ -97,7 +97,7 @@ def run_study(models_dir: str | Path | None, study: str, out_dir: str | Path, re
     sensors = SensorConfig(image_height=image_size[0], image_width=image_size[1])
     basis = PrimitiveBasis.from_allocation()
     out_dir.mkdir(parents=True, exist_ok=True)
-    atomic_write(out_dir / "study.json", lambda tmp: tmp.write_text(json.dumps(manifest, indent=1)))
+    atomic_write_json(out_dir / "study.json", manifest, indent=1)
     for spec, fingerprint in fingerprints.items():
         store.write_controller(spec, fingerprint)
 

@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from aquajepa.atomic import atomic_write_json
 from aquajepa.benchmark.shards import SHARDS_DIR, scenario_id_of, shard_name
 from aquajepa.benchmark.studies import ENSEMBLE_SEED
 from aquajepa.facts import SUCCESS_RADIUS
@@ -158,5 +159,5 @@ def write_trajectory_overviews(shard_roots: list[Path], out_dir: Path, stride: i
     chosen = overview_scenarios(list(episodes))
     for scenario_id in chosen:
         scene = read_scene(dict(sorted(episodes[scenario_id].items())))
-        (out_dir / f"{shard_name(scenario_id)}.json").write_text(json.dumps(scene_overview(scene, stride)))
+        atomic_write_json(out_dir / f"{shard_name(scenario_id)}.json", scene_overview(scene, stride), indent=None)
     return len(chosen)

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from aquajepa.atomic import atomic_write
+from aquajepa.atomic import atomic_write, atomic_write_json
 from aquajepa.benchmark.studies import ControllerSpec
 
 RECORD_COLUMNS = ("study", "method", "seed", "scenario_id", "layout", "jerlov", "regime", "replicate", "cell",
@@ -73,7 +73,7 @@ class ShardStore:
     def write_controller(self, spec: ControllerSpec, fingerprint: dict[str, Any]) -> None:
         path = self._controller_file(spec)
         if not path.is_file():
-            atomic_write(path, lambda tmp: tmp.write_text(json.dumps(fingerprint, indent=1)))
+            atomic_write_json(path, fingerprint, indent=1)
 
     def path(self, spec: ControllerSpec, scenario_id: str, suffix: str) -> Path:
         # Appended, not Path.with_suffix: scenario ids contain dots ("j0.10").

@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from aquajepa.atomic import atomic_write_json
 from aquajepa.data.schema import (
     CONTROL_DT,
     DEFAULT_STAMP_TOLERANCE,
@@ -113,9 +114,7 @@ def _time_chunks(arr: np.ndarray) -> tuple[int, ...]:
 
 
 def _write_json_atomic(path: Path, payload: Mapping[str, Any]) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
-    tmp.write_text(json.dumps(payload, indent=1, sort_keys=True))
-    os.replace(tmp, path)
+    atomic_write_json(path, payload, indent=1, sort_keys=True)
 
 
 class EpisodeStore:

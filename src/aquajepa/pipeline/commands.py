@@ -16,6 +16,7 @@ from typing import Any
 import typer
 import yaml
 
+from aquajepa.atomic import atomic_write_text
 from aquajepa.cli_errors import available_cpus, cap_workers, check_output_dir
 from aquajepa.pipeline.config import Preset, PresetError, load_preset
 from aquajepa.pipeline.executors import make_executor, run_graph
@@ -26,7 +27,6 @@ from aquajepa.pipeline.graph import (
     JobGraph,
     RunResult,
     artifact_exists,
-    atomic_write_text,
 )
 from aquajepa.pipeline.manifest import Manifest, ManifestReporter
 from aquajepa.pipeline.progress import MultiReporter, Reporter, make_reporter

@@ -32,8 +32,7 @@ from collections.abc import Callable, Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
-from aquajepa.atomic import atomic_write_text as _atomic_write_text
-from aquajepa.atomic import remove_torn_temporaries
+from aquajepa.atomic import atomic_write_json, remove_torn_temporaries
 
 GRAPH_SCHEMA = 1  # bump to invalidate every artifact key when the artifact layout changes
 RECORD_NAME = "_job.json"
@@ -251,12 +250,6 @@ def read_record(run_dir: Path, key: str) -> dict[str, Any]:
     return json.loads((artifact_dir(run_dir, key) / RECORD_NAME).read_text())
 
 
-def atomic_write_text(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` via a temporary file in the same directory, fsync and ``os.replace``
-    (mode 0666 & ~umask, see :func:`aquajepa.atomic.atomic_write`)."""
-    _atomic_write_text(path, text, fsync=True)
-
-
 def atomic_symlink(target: Path, link: Path) -> None:
     """Point ``link`` at ``target`` (relative link), replacing any previous link atomically."""
     link = Path(link)
@@ -382,7 +375,7 @@ def execute_job(spec: Mapping[str, Any]) -> dict[str, Any]:
                   "started": started, "finished": finished, "duration_s": finished - started,
                   "host": socket.gethostname(), "pid": os.getpid(), "cpus": spec["cpus"], "gpus": spec["gpus"]}
         remove_torn_temporaries(work)
-        atomic_write_text(work / RECORD_NAME, json.dumps(record, indent=2, default=_jsonable))
+        atomic_write_json(work / RECORD_NAME, record, default=_jsonable)
         final.parent.mkdir(parents=True, exist_ok=True)
         os.rename(work, final)  # the commit point: before it there is no artifact, after it a whole one
         return record

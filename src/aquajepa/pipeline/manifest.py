@@ -21,7 +21,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from aquajepa.pipeline.graph import JobGraph, RunResult, atomic_write_text, canonical_json, read_record
+from aquajepa.atomic import atomic_write_json
+from aquajepa.pipeline.graph import JobGraph, RunResult, canonical_json, read_record
 from aquajepa.pipeline.progress import Reporter
 
 MANIFEST_SCHEMA = 1
@@ -155,7 +156,7 @@ class Manifest:
         return target
 
     def write(self) -> Path:
-        atomic_write_text(self.path, json.dumps(self.data, indent=2, default=str))
+        atomic_write_json(self.path, self.data, default=str)
         return self.path
 
 

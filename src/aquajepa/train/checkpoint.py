@@ -14,7 +14,7 @@ from typing import Any
 
 import torch
 
-from aquajepa.atomic import atomic_write
+from aquajepa.atomic import atomic_write, atomic_write_json
 from aquajepa.models.registry import MethodConfig
 from aquajepa.models.world_model import WorldModel
 
@@ -27,10 +27,6 @@ METRICS_FILE = "metrics.json"
 
 class CheckpointError(ValueError):
     """A checkpoint directory is missing, incomplete, or of another schema version."""
-
-
-def atomic_write_json(path: Path, data: Any) -> None:
-    atomic_write(path, lambda tmp: tmp.write_text(json.dumps(data, indent=2, sort_keys=True, allow_nan=True)))
 
 
 def model_config(model: WorldModel, extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
@@ -64,8 +60,8 @@ def save_checkpoint(model: WorldModel, directory: str | Path, metrics: Mapping[s
                for k, v in (state_dict if state_dict is not None else model.state_dict()).items()}
     atomic_write(directory / MODEL_FILE, lambda tmp: save_file(tensors, str(tmp),
                                                                metadata={"schema_version": str(SCHEMA_VERSION)}))
-    atomic_write_json(directory / METRICS_FILE, dict(metrics))
-    atomic_write_json(directory / CONFIG_FILE, model_config(model, extra_config))
+    atomic_write_json(directory / METRICS_FILE, dict(metrics), sort_keys=True)
+    atomic_write_json(directory / CONFIG_FILE, model_config(model, extra_config), sort_keys=True)
     return directory
 
 

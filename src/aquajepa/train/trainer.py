@@ -16,18 +16,12 @@ from typing import Any
 
 import torch
 
-from aquajepa.atomic import remove_torn_temporaries
+from aquajepa.atomic import atomic_write, atomic_write_json, remove_torn_temporaries
 from aquajepa.models import registry
 from aquajepa.models.world_model import WorldModel
 from aquajepa.progress import count_bar
 from aquajepa.train.batches import iterate_batches, num_batches
-from aquajepa.train.checkpoint import (
-    METRICS_FILE,
-    SCHEMA_VERSION,
-    atomic_write,
-    atomic_write_json,
-    save_checkpoint,
-)
+from aquajepa.train.checkpoint import METRICS_FILE, SCHEMA_VERSION, save_checkpoint
 from aquajepa.train.config import TrainConfig
 from aquajepa.train.metrics import prediction_metrics
 from aquajepa.train.objective import training_losses
@@ -231,7 +225,8 @@ def train_method(method: str, seed: int, train_dataset: torch.utils.data.Dataset
                 save_checkpoint(model, out_dir, _metrics_document(best, history, config.selection),
                                 {**extra_config, "epoch": epoch + 1})
             else:
-                atomic_write_json(out_dir / METRICS_FILE, _metrics_document(best, history, config.selection))
+                atomic_write_json(out_dir / METRICS_FILE, _metrics_document(best, history, config.selection),
+                                  sort_keys=True)
             state = {"run": run_info, "epoch": epoch + 1, "model": model.state_dict(),
                      "optimizer": optimizer.state_dict(), "history": history, "best": best}
             atomic_write(state_path, lambda tmp, state=state: torch.save(state, tmp))
