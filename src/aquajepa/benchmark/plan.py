@@ -4,13 +4,16 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from aquajepa.benchmark.studies import ControllerSpec
 from aquajepa.facts import REGIMES
 
+if TYPE_CHECKING:
+    from aquajepa.sim.scenarios import Scenario
 
-def scenario_factors(scenario) -> dict[str, Any]:
+
+def scenario_factors(scenario: Scenario) -> dict[str, Any]:
     """layout, jerlov, regime, replicate and cell of a factorial scenario (id ``layout/jX/regime/rK``)."""
     parts = scenario.scenario_id.split("/")
     if len(parts) != 4 or not parts[3].startswith("r") or parts[2] not in REGIMES:
@@ -20,7 +23,7 @@ def scenario_factors(scenario) -> dict[str, Any]:
 
 
 def select_scenarios(replicates: int, layouts: Sequence[str], jerlov: Sequence[float], regimes: Sequence[str],
-                     duration: float, shard: int = 0, shards: int = 1) -> list:
+                     duration: float, shard: int = 0, shards: int = 1) -> list[Scenario]:
     """The factorial scenarios of these layouts x Jerlov levels x regimes x replicates, each shortened
     to ``duration`` s, then every ``shards``-th one from ``shard`` (one task's share).
 
@@ -39,8 +42,8 @@ def select_scenarios(replicates: int, layouts: Sequence[str], jerlov: Sequence[f
     return chosen[shard::shards]
 
 
-def plan_batches(specs: Sequence[ControllerSpec], scenarios: Sequence, batch_size: int | None,
-                 is_done: Callable[[ControllerSpec, str], bool]) -> list[tuple[ControllerSpec, list]]:
+def plan_batches(specs: Sequence[ControllerSpec], scenarios: Sequence[Scenario], batch_size: int | None,
+                 is_done: Callable[[ControllerSpec, str], bool]) -> list[tuple[ControllerSpec, list[Scenario]]]:
     """The (controller, batch) units still to run: fixed chunks of ``batch_size`` scenarios (default
     all), in controller order; a chunk is kept whole if any of its episodes is not done.
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -43,7 +44,7 @@ def plot_scenario(results_dir: str | Path, scenario_id: str, path: str | Path) -
     fig, ax = plt.subplots(figsize=(6.5, 5.5))
     _draw_obstacles(ax, scene.obstacles)
     goal = scene.goal
-    ax.add_patch(Circle(goal[:2], SUCCESS_RADIUS, fill=False, ls="--", color="tab:green", zorder=3,
+    ax.add_patch(Circle(tuple(goal[:2]), SUCCESS_RADIUS, fill=False, ls="--", color="tab:green", zorder=3,
                         label=f"success radius {SUCCESS_RADIUS:g} m"))
     ax.plot(*goal[:2], marker="*", ms=14, color="tab:green", zorder=4, ls="none", label="goal")
     ax.plot(*scene.start[:2], marker="o", ms=7, color="k", zorder=4, ls="none", label="start")
@@ -73,7 +74,7 @@ class FrameRecordingEnv:
 
     def __init__(self, env, index: int = 0) -> None:
         self.env, self.index = env, index
-        self.frames: list[dict[str, np.ndarray]] = []
+        self.frames: list[dict[str, Any]] = []
 
     def _keep(self, obs, info) -> None:
         if "camera" in obs:
@@ -95,7 +96,7 @@ class FrameRecordingEnv:
         self.env.close()
 
 
-def write_episode_video(frames: list[dict[str, np.ndarray]], trajectory: dict[str, np.ndarray], path: str | Path,
+def write_episode_video(frames: list[dict[str, Any]], trajectory: dict[str, np.ndarray], path: str | Path,
                         fps: float = 4.0) -> Path:
     """Animated GIF of camera, raw sonar (beams x range) and the top-down map, side by side.
 
@@ -128,7 +129,7 @@ def write_episode_video(frames: list[dict[str, np.ndarray]], trajectory: dict[st
             ax.set_xticks([])
             ax.set_yticks([])
         _draw_obstacles(axes[2], scene.obstacles)
-        axes[2].add_patch(Circle(goal[:2], SUCCESS_RADIUS, fill=False, ls="--", color="tab:green"))
+        axes[2].add_patch(Circle(tuple(goal[:2]), SUCCESS_RADIUS, fill=False, ls="--", color="tab:green"))
         axes[2].plot(positions[:, 0], positions[:, 1], color="0.8", lw=1)
         upto = positions[: int(round(frame["time"] / CONTROL_DT)) + 1]
         axes[2].plot(upto[:, 0], upto[:, 1], color="tab:blue", lw=1.6)
@@ -138,7 +139,8 @@ def write_episode_video(frames: list[dict[str, np.ndarray]], trajectory: dict[st
         axes[2].set_title("map (x east, y north)", fontsize=9)
         fig.tight_layout()
         fig.canvas.draw()
-        images.append(Image.fromarray(np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()))
+        rgba = fig.canvas.buffer_rgba()  # type: ignore[attr-defined]  # pyplot's Agg canvas
+        images.append(Image.fromarray(np.asarray(rgba)[..., :3].copy()))
     plt.close(fig)
     atomic_write(path, lambda tmp: images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:],
                                                    duration=int(1000 / fps), loop=0))

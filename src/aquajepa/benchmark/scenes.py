@@ -86,21 +86,22 @@ def scene_of(episodes: Mapping[str, Mapping[str, np.ndarray]], scenario_id: str 
     """The scene of episodes already in memory (label -> trajectory arrays, e.g. an
     :class:`~aquajepa.control.rollout.EpisodeResult`'s); ``scenario_id`` is used when no episode
     carries ``scenario_json``."""
-    episodes = {label: dict(arrays) for label, arrays in episodes.items()}
-    if not episodes:
+    arrays_of: dict[str, dict[str, np.ndarray]] = {label: dict(arrays) for label, arrays in episodes.items()}
+    if not arrays_of:
         raise ValueError("no episodes to draw")
-    scenario_json = next((str(a["scenario_json"]) for a in episodes.values() if "scenario_json" in a), None)
-    scenario, obstacles = None, ()
+    scenario_json = next((str(a["scenario_json"]) for a in arrays_of.values() if "scenario_json" in a), None)
+    scenario: Any = None
+    obstacles: tuple[Any, ...] = ()
     if scenario_json is not None:
         from aquajepa.sim import Scenario, build_layout
 
         scenario = Scenario.from_dict(json.loads(scenario_json))
         obstacles = tuple(build_layout(scenario.layout, scenario.seed).obstacles)
-    first = next(iter(episodes.values()))
+    first = next(iter(arrays_of.values()))
     goal = np.asarray(first["goal"], dtype=float)
     return Scene(scenario_id=scenario.scenario_id if scenario is not None else scenario_id,
                  scenario=scenario, goal=goal.reshape(-1, goal.shape[-1])[0], start=first["position"][0],
-                 episodes=episodes, obstacles=obstacles)
+                 episodes=arrays_of, obstacles=obstacles)
 
 
 def study_scene(results_dir: str | Path, scenario_id: str) -> Scene:

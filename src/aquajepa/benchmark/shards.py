@@ -87,7 +87,7 @@ class ShardStore:
 
         def write_npz(tmp: Path) -> None:
             with tmp.open("wb") as handle:
-                np.savez_compressed(handle, **trajectory)
+                np.savez_compressed(handle, **trajectory)  # type: ignore[arg-type]  # numpy's stub: one flag
 
         atomic_write(self.path(spec, row["scenario_id"], ".npz"), write_npz)
         frame = pd.DataFrame([row], columns=list(RECORD_COLUMNS))

@@ -71,7 +71,7 @@ def _peak_normalize(patterns: np.ndarray) -> np.ndarray:
     peak = np.abs(patterns).max(axis=-1, keepdims=True)
     if np.any(peak <= 0):
         raise ValueError("thruster allocation maps a wrench axis to an all-zero command")
-    return patterns / peak
+    return np.asarray(patterns / peak)
 
 
 @dataclass(frozen=True)
@@ -93,7 +93,9 @@ class PrimitiveBasis:
         Defaults to :func:`aquajepa.sim.vehicle.wrench_to_command` (BlueROV2 Heavy).
         """
         if wrench_to_command is None:
-            from aquajepa.sim.vehicle import wrench_to_command
+            from aquajepa.sim.vehicle import wrench_to_command as bluerov2_allocation
+
+            wrench_to_command = bluerov2_allocation
         raw = np.asarray(wrench_to_command(np.eye(6)), dtype=np.float64)
         if raw.shape != (6, ACTION_DIM):
             raise ValueError(f"wrench_to_command must map (6, 6) to (6, 8), got {raw.shape}")

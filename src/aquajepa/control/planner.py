@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import torch
 
@@ -63,7 +63,7 @@ class EnsemblePredictor:
     Members must share an image size and training horizon (they are seeds of one method).
     """
 
-    def __init__(self, models: Sequence) -> None:
+    def __init__(self, models: Sequence[Any]) -> None:
         if not models:
             raise ValueError("an ensemble needs at least one model")
         sizes = {tuple(m.image_size) for m in models}
@@ -228,9 +228,9 @@ class RecedingHorizonPlanner:
         Returns:
             the :class:`PlanResult`; ``result.commands`` is to be held for ``REPLAN_EVERY`` steps.
         """
-        if self.state is None:
-            self.reset(goal_body.shape[0])
         state = self.state
+        if state is None:
+            state = PlannerState.initial(goal_body.shape[0])
         valid = dvl_valid.to(torch.bool)
         dvl_velocity = dvl_velocity.to(torch.float32)
         residual = state.residual

@@ -59,7 +59,7 @@ def zero_invalid_dvl(proprio: np.ndarray, dvl_valid: np.ndarray) -> np.ndarray:
     """
     out = np.array(proprio, dtype=np.float32, copy=True)
     lost = ~np.asarray(dvl_valid, dtype=bool)
-    out[np.ix_(lost, DVL_PROPRIO_INDICES)] = 0.0
+    out[np.ix_(lost, np.asarray(DVL_PROPRIO_INDICES))] = 0.0
     return out
 
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 import json
 from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import typer
 
@@ -27,7 +27,7 @@ def _parse_size(text: str) -> tuple[int, int]:
         raise typer.BadParameter(str(error)) from None
 
 
-def _fail(message: str, code: int = 1) -> None:
+def _fail(message: str, code: int = 1) -> NoReturn:
     fail(message, code)  # one `error:` line, as every command (aquajepa.cli_errors)
 
 
@@ -58,7 +58,7 @@ def register(app: typer.Typer, preset_data: PresetDataReader | None = None) -> N
 
         check_output_dir(out)
         workers = cap_workers(workers)
-        sizes = {"episodes": 150, "duration": 30.0, "image_size": (96, 128), "seed": 0}  # the paper's corpus
+        sizes: dict[str, Any] = {"episodes": 150, "duration": 30.0, "image_size": (96, 128), "seed": 0}  # the paper's corpus
         if preset is not None:
             if preset_data is None:
                 _fail("--preset: presets are not available to this command", code=2)

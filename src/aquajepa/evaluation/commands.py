@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
 import typer
@@ -64,8 +65,8 @@ def register(app: typer.Typer) -> None:
         results = evaluate_prediction(dirs, dataset, conditions=conditions, batch_size=batch_size, device=device)
         summary = summarize_prediction(results)
         for name, frame in (("prediction", results), ("prediction_summary", summary)):
-            atomic_write(out / f"{name}.parquet", lambda tmp, f=frame: f.to_parquet(tmp, index=False))
-            atomic_write(out / f"{name}.csv", lambda tmp, f=frame: f.to_csv(tmp, index=False))
+            atomic_write(out / f"{name}.parquet", functools.partial(frame.to_parquet, index=False))
+            atomic_write(out / f"{name}.csv", functools.partial(frame.to_csv, index=False))
         typer.echo(summary.to_string(index=False))
         typer.echo(f"wrote {out / 'prediction.parquet'} ({len(results)} rows) and the summary")
 

@@ -7,14 +7,13 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
-import torch
-
+from aquajepa.train.batches import WindowSource
 from aquajepa.train.metrics import CONDITIONS, METRIC_COLUMNS, PredictionAccumulator
 
 __all__ = ["CONDITIONS", "METRIC_COLUMNS", "evaluate_prediction", "summarize_prediction"]
 
 
-def evaluate_prediction(checkpoint_dirs: Sequence[str | Path], test_dataset: torch.utils.data.Dataset,
+def evaluate_prediction(checkpoint_dirs: Sequence[str | Path], test_dataset: WindowSource,
                         conditions: Sequence[str] = CONDITIONS, batch_size: int = 128,
                         amp: bool = True, device: str = "cpu"):
     """Evaluate every checkpoint under every condition in one pass over ``test_dataset``.

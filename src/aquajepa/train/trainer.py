@@ -8,6 +8,7 @@ after the last completed epoch. All files are written to a temporary name and re
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Iterable, Mapping
 from dataclasses import asdict
@@ -20,7 +21,7 @@ from aquajepa.atomic import atomic_write, atomic_write_json, remove_torn_tempora
 from aquajepa.models import registry
 from aquajepa.models.world_model import WorldModel
 from aquajepa.progress import count_bar
-from aquajepa.train.batches import iterate_batches, num_batches
+from aquajepa.train.batches import WindowSource, iterate_batches, num_batches
 from aquajepa.train.checkpoint import METRICS_FILE, SCHEMA_VERSION, save_checkpoint
 from aquajepa.train.config import TrainConfig
 from aquajepa.train.metrics import prediction_metrics
@@ -87,22 +88,22 @@ def make_optimizer(model: WorldModel, learning_rate: float, weight_decay: float)
         return torch.optim.AdamW(params, lr=learning_rate, weight_decay=weight_decay, foreach=True)
 
 
-def dataset_image_size(dataset: torch.utils.data.Dataset) -> tuple[int, int]:
+def dataset_image_size(dataset: WindowSource) -> tuple[int, int]:
     """(H, W) of a window dataset's camera images (from its first item)."""
-    if len(dataset) == 0:  # type: ignore[arg-type]
+    if len(dataset) == 0:
         raise ValueError("dataset is empty")
     camera = dataset[0]["camera"]
     return int(camera.shape[-2]), int(camera.shape[-1])
 
 
-def dataset_horizon(dataset: torch.utils.data.Dataset) -> int:
+def dataset_horizon(dataset: WindowSource) -> int:
     """K, the number of commands per window (``actions`` is (K, 8)) of a window dataset."""
-    if len(dataset) == 0:  # type: ignore[arg-type]
+    if len(dataset) == 0:
         raise ValueError("dataset is empty")
     return int(dataset[0]["actions"].shape[0])
 
 
-def dataset_normalization(dataset: torch.utils.data.Dataset) -> tuple[torch.Tensor, torch.Tensor]:
+def dataset_normalization(dataset: WindowSource) -> tuple[torch.Tensor, torch.Tensor]:
     """``proprio_mean``/``proprio_std`` (15,) of a window dataset; a clear error if absent."""
     try:
         mean, std = dataset.proprio_mean, dataset.proprio_std  # type: ignore[attr-defined]
@@ -145,8 +146,8 @@ def train_epoch(model: WorldModel, optimizer: torch.optim.Optimizer, loader: Ite
     return {k: float(v) / max(steps, 1) for k, v in sums.items()}
 
 
-def train_method(method: str, seed: int, train_dataset: torch.utils.data.Dataset,
-                 val_dataset: torch.utils.data.Dataset, out_dir: str | Path, recipe: TrainConfig = TrainConfig(),
+def train_method(method: str, seed: int, train_dataset: WindowSource,
+                 val_dataset: WindowSource, out_dir: str | Path, recipe: TrainConfig = TrainConfig(),
                  device: str = "cpu", resume: bool = True, progress: bool = True,
                  num_threads: int | None = None) -> Path:
     """Train one method with one seed by ``recipe``; returns ``out_dir``, the selected checkpoint directory.
@@ -196,8 +197,8 @@ def train_method(method: str, seed: int, train_dataset: torch.utils.data.Dataset
             save_checkpoint(model, out_dir, _metrics_document(best, history, config.selection),
                             {**extra_config, "epoch": best["epoch"]}, state_dict=best["model"])
 
-    drop_last = len(train_dataset) > recipe.batch_size  # type: ignore[arg-type]
-    steps_per_epoch = num_batches(len(train_dataset), recipe.batch_size, drop_last)  # type: ignore[arg-type]
+    drop_last = len(train_dataset) > recipe.batch_size
+    steps_per_epoch = num_batches(len(train_dataset), recipe.batch_size, drop_last)
     with count_bar("[bold]{task.description}", "loss {task.fields[loss]}", enabled=progress) as bar:
         for epoch in range(start_epoch, recipe.epochs):
             # Batches are gathered in this thread: a reader thread next to torch's two OpenMP
@@ -229,7 +230,7 @@ def train_method(method: str, seed: int, train_dataset: torch.utils.data.Dataset
                                   sort_keys=True)
             state = {"run": run_info, "epoch": epoch + 1, "model": model.state_dict(),
                      "optimizer": optimizer.state_dict(), "history": history, "best": best}
-            atomic_write(state_path, lambda tmp, state=state: torch.save(state, tmp))
+            atomic_write(state_path, functools.partial(torch.save, state))
     if best is None:
         raise RuntimeError(f"{method} seed {seed}: no epoch completed (epochs={recipe.epochs})")
     return out_dir
