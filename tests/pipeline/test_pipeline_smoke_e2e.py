@@ -12,13 +12,27 @@ from pathlib import Path
 
 import pytest
 
-for module in ("aquajepa.data.collect", "aquajepa.train.trainer", "aquajepa.evaluation.prediction",
-               "aquajepa.evaluation.closed_loop", "aquajepa.evaluation.report"):
-    pytest.importorskip(module)
+# The stages the smoke run goes through, imported plainly: a broken import fails here, not as a skip.
+import aquajepa.benchmark.runner  # noqa: F401
+import aquajepa.data.collect  # noqa: F401
+import aquajepa.evaluation.prediction  # noqa: F401
+import aquajepa.evaluation.report  # noqa: F401
+import aquajepa.train.trainer  # noqa: F401
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
+sys.path.insert(0, str(HERE.parents[1] / "scripts"))
 import pipeline_fake_stages as fake  # noqa: E402
+import smoke_digests  # noqa: E402
+
+# The smoke preset's results by value (scripts/smoke_digests.py: decoded episode arrays, checkpoint
+# tensors, training metrics, prediction metrics, closed-loop tables without wall times, every
+# episode's trajectory, the overview scenes), recorded from the code before the restructuring of
+# issue 12 (main at RECORDED_FROM, run with PYTHONPATH at its src). The restructured package must
+# reproduce them bit for bit on this machine (two runs of the same code agree). A change that is
+# meant to change numbers records new digests here and says so in its commit.
+RECORDED_FROM = "PENDING"
+RECORDED_DIGESTS = {"PENDING": "PENDING"}
 
 
 def results_digest(run: Path) -> dict[str, str]:
@@ -79,6 +93,14 @@ def test_smoke_preset_end_to_end_report_manifest_and_cached_rerun(local_run):
     finished = next(e for e in events if e["event"] == "run_finished")
     assert finished["run"] == 0 and finished["cached"] == len(manifest["jobs"])
     assert events[-1] == {"event": "report", "path": str(index)}
+
+
+@pytest.mark.slow
+def test_smoke_results_equal_the_digests_recorded_before_the_restructuring(local_run):
+    items = smoke_digests.detail_digests(local_run)
+    assert {name.split("/")[0] for name in items} == {
+        "data", "weights", "training", "prediction", "closed_loop", "episodes", "overviews"}
+    assert smoke_digests.group_digests(items) == RECORDED_DIGESTS
 
 
 @pytest.mark.slow
