@@ -44,6 +44,7 @@ def _commands(out: Path, inputs: Path) -> dict[str, list]:
         "benchmark-video": ["benchmark-video", "--study", "ensemble", "--method", "reactive",
                             "--scenario", "open_arc/j0.10/nominal/r0", "--out", out / "episode.gif"],
         "sim demo": ["sim", "demo", "--out", out],
+        "data import-bag": ["data", "import-bag", inputs, "--out", out],
         "reproduce": ["reproduce", "--preset", "smoke", "--out", out, "--quiet"],
     }
 

@@ -151,6 +151,7 @@ def register(app: typer.Typer) -> None:
 
         if name is not None and len(bags) != 1:
             _fail(f"--name names one bag, got {len(bags)} bags", 2)
+        check_output_dir(out)
         try:
             topic_map = load_topic_map(topics, tolerance_s=tolerance)
             written = import_bags(bags, out, topic_map, split=split, seed=seed, episode_duration=episode_duration,
