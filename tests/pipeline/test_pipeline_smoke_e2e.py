@@ -31,8 +31,17 @@ import smoke_digests  # noqa: E402
 # issue 12 (main at RECORDED_FROM, run with PYTHONPATH at its src). The restructured package must
 # reproduce them bit for bit on this machine (two runs of the same code agree). A change that is
 # meant to change numbers records new digests here and says so in its commit.
-RECORDED_FROM = "PENDING"
-RECORDED_DIGESTS = {"PENDING": "PENDING"}
+RECORDED_FROM = "9b84dd3"
+RECORDED_DIGESTS = {
+    "closed_loop/ensemble (1)": "768ef0f0b4779ffbb2be01f99ee1b9b71e1217729c058c5cfc2ec8b5854526e8",
+    "closed_loop/seedwise (1)": "6245b3403891b53373ed830ba90fac22ae17c6398fe5e2f6aebfdd467d8a2291",
+    "data (114)": "f68a5e3be0a4c0923a42b2b6de4919b8648783a0781491fb292e21d1d7b7161a",
+    "episodes (20)": "db6e6e3f8f0a996da995913b358ec6b3f76c6b324b5b259509327ad17f1fadb7",
+    "overviews (2)": "ead19a32fd07e4dc5c8bdb6794454460a9b37a8425a0efe9aa6ab5cae571e20b",
+    "prediction (1)": "57d8a2346b961699ff1e441e3e9b2e6c8400a35a72d95f805675cc8edc52636a",
+    "training (3)": "f265f75e8a33f1fa9656e843697a37370d2a5deb284e4008020902c7864fb785",
+    "weights (3)": "815183852e039f0960470f89ab1524b59f12d531644cc821da8111f10b47ef42",
+}
 
 
 def results_digest(run: Path) -> dict[str, str]:
