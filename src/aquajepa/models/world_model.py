@@ -16,6 +16,7 @@ import torch
 from torch import nn
 
 from aquajepa.models.encoders import LATENT_DIM, MLP_HIDDEN, EncoderOutput, ObservationEncoder, mlp
+from aquajepa.models.image_size import check_image_size
 from aquajepa.models.registry import MethodConfig
 
 ACTION_DIM = 8
@@ -112,7 +113,7 @@ class WorldModel(nn.Module):
         self.config = config
         self.method = config.name
         self.seed = int(seed)
-        self.image_size = (int(image_size[0]), int(image_size[1]))
+        self.image_size = check_image_size(image_size)
         self.horizon = int(horizon)
         mean = torch.as_tensor(proprio_mean, dtype=torch.float32).reshape(-1)
         std = torch.as_tensor(proprio_std, dtype=torch.float32).reshape(-1)

@@ -14,7 +14,9 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from aquajepa.models.image_size import MIN_IMAGE_HEIGHT, check_image_size
 
 # Used only where the model registry / simulator cannot be imported (they are built in parallel);
 # when they can, their own lists are authoritative.
@@ -88,10 +90,17 @@ class DataConfig(_Section):
     # at least one episode each, hence 3 or more.
     episodes: Annotated[int, Field(ge=3)] = 150
     duration: Seconds = 30.0  # s per episode
-    # (H, W) pixels of camera and sonar images; the collector needs at least 8.
-    image_size: Annotated[list[Annotated[int, Field(ge=8)]], Field(min_length=2, max_length=2)] = [96, 128]
+    # (H, W) pixels of camera and sonar images, collected and trained at this size: the bounds are
+    # the models' (aquajepa.models.image_size, which also covers the collector's minimum of 8).
+    image_size: Annotated[list[Annotated[int, Field(ge=MIN_IMAGE_HEIGHT)]], Field(min_length=2, max_length=2)] = [96, 128]
     seed: int = 0
     resources: Resources = Resources()  # the collector runs one simulator process per granted CPU
+
+    @field_validator("image_size")
+    @classmethod
+    def _models_accept(cls, size: list[int]) -> list[int]:
+        check_image_size(size)
+        return size
 
 
 class TrainConfig(_Section):

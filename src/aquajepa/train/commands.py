@@ -6,6 +6,7 @@ from pathlib import Path
 
 import typer
 
+from aquajepa.models.image_size import image_size_problem
 from aquajepa.models.registry import DEFAULT_SEEDS
 
 
@@ -15,8 +16,9 @@ def parse_image_size(text: str) -> tuple[int, int]:
         height, width = (int(v) for v in text.lower().split("x"))
     except ValueError:
         raise typer.BadParameter(f"image size must look like 96x128, got {text!r}") from None
-    if height < 16 or width < 16:
-        raise typer.BadParameter(f"image size must be at least 16x16, got {text!r}")
+    problem = image_size_problem((height, width))
+    if problem is not None:
+        raise typer.BadParameter(problem)
     return height, width
 
 
