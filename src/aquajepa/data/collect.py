@@ -4,12 +4,11 @@ Each episode is simulated in a worker process (spawned: MuJoCo GL contexts do no
 fork), checked by ``validate_episode`` and written by the worker itself into the store's
 staging area, then renamed into place. A rejected episode is reported, leaves nothing behind and
 is retried with a fresh seed (``max_attempts``). Rerunning with the same settings skips
-finished episodes and removes partial ones.
+finished episodes and removes partial ones; the parent holds the store's writer lock throughout.
 """
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import math
 import os
@@ -215,30 +214,35 @@ def _limit_worker_threads() -> None:
 def collect(config: CollectConfig, out: str | os.PathLike[str], workers: int = 1, progress: bool = True,
             on_result: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
     """Collect the dataset into ``out`` with ``workers`` processes; resumable. Returns a summary
-    (counts of written, skipped and failed episodes and every rejection reason)."""
+    (counts of written, skipped and failed episodes, every rejection reason, and
+    ``incomplete_found``: planned episodes found incomplete and collected again, id -> reason).
+    Raises :class:`~aquajepa.data.store.StoreBusy` when another process is writing ``out``."""
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
     ids = [episode_id(i) for i in range(config.episodes)]
-    store = EpisodeStore.create(out, config.to_dict(), assign_splits(ids, config.seed))
-    store.sync_manifest()
-    todo = [i for i in range(config.episodes) if not store.has_episode(ids[i])]
-    results: list[dict[str, Any]] = []
-    jobs = [(str(Path(out)), config, i) for i in todo]
-    started = time.perf_counter()
-    with _progress(progress, len(ids), len(ids) - len(todo)) as advance:
-        for result in _run(jobs, workers):
-            results.append(result)
-            store.sync_manifest(result["rejections"])
-            advance(result)
-            if on_result is not None:
-                on_result(result)
-    elapsed = time.perf_counter() - started
-    with contextlib.suppress(OSError):  # only if empty: a concurrent writer's files stay
-        store.staging_dir.rmdir()
+    # The store's writer lock is held until the last episode is in: a second collector (or import)
+    # into the same store gets StoreBusy instead of removing this one's staged episodes.
+    with EpisodeStore.create(out, config.to_dict(), assign_splits(ids, config.seed)) as store:
+        # Incomplete episodes (left by an older version) are not present: collected again below.
+        broken = {eid: why for eid, why in store.broken_episodes().items() if eid in ids}
+        store.sync_manifest()
+        todo = [i for i in range(config.episodes) if not store.has_episode(ids[i])]
+        results: list[dict[str, Any]] = []
+        jobs = [(str(Path(out)), config, i) for i in todo]
+        started = time.perf_counter()
+        with _progress(progress, len(ids), len(ids) - len(todo)) as advance:
+            for result in _run(jobs, workers):
+                results.append(result)
+                store.sync_manifest(result["rejections"])
+                advance(result)
+                if on_result is not None:
+                    on_result(result)
+        elapsed = time.perf_counter() - started
     counts = {status: sum(r["status"] == status for r in results) for status in ("written", "failed")}
     return {"path": str(out), "planned": len(ids), "skipped": len(ids) - len(todo), **counts,
             "rejections": [rej for r in results for rej in r["rejections"]],
-            "failed_ids": [r["episode_id"] for r in results if r["status"] == "failed"], "seconds": elapsed}
+            "failed_ids": [r["episode_id"] for r in results if r["status"] == "failed"],
+            "incomplete_found": broken, "seconds": elapsed}
 
 
 def _run(jobs: list[tuple[str, CollectConfig, int]], workers: int) -> Iterable[dict[str, Any]]:

@@ -45,7 +45,7 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Collect the training corpus: randomized scenarios, exploration policy, fail-closed checks."""
         from aquajepa.data.collect import CollectConfig, collect
-        from aquajepa.data.store import StoreError
+        from aquajepa.data.store import StoreBusy, StoreError
 
         sizes = {"episodes": 150, "duration": 30.0, "image_size": (96, 128), "seed": 0}  # the paper's corpus
         if preset is not None:
@@ -64,8 +64,14 @@ def register(app: typer.Typer) -> None:
                 image_size=sizes["image_size"] if image_size is None else _parse_size(image_size),
                 seed=sizes["seed"] if seed is None else seed, max_attempts=max_attempts)
             summary = collect(config, out, workers=workers, progress=progress)
+        except StoreBusy as exc:
+            _fail(str(exc), code=3)
         except (StoreError, ValueError) as exc:
             _fail(str(exc))
+        for eid, why in summary["incomplete_found"].items():
+            outcome = "still missing" if eid in summary["failed_ids"] else "collected again"
+            typer.secho(f"{eid} was incomplete ({why}; left by an interrupted or concurrent writer): {outcome}",
+                        err=True, fg=typer.colors.YELLOW)
         for rejection in summary["rejections"]:
             typer.secho(f"rejected {rejection['episode_id']} attempt {rejection['attempt']}: {rejection['reason']}",
                         err=True, fg=typer.colors.YELLOW)
@@ -135,11 +141,13 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Import bags into the episode schema, resampled to 10 Hz; fails closed naming topic and time."""
         from aquajepa.data.rosbag import import_bags, load_topic_map
-        from aquajepa.data.store import StoreError
+        from aquajepa.data.store import StoreBusy, StoreError
 
         try:
             topic_map = load_topic_map(topics, tolerance_s=tolerance)
             written = import_bags(bags, out, topic_map, split=split, seed=seed, episode_duration=episode_duration)
+        except StoreBusy as exc:  # the importer takes the store's writer lock in EpisodeStore.create
+            _fail(str(exc), code=3)
         except (StoreError, ValueError, OSError) as exc:
             _fail(str(exc))
         typer.echo(f"{out}: imported {len(written)} episode(s): {', '.join(written) or '-'}")

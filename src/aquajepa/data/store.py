@@ -5,26 +5,40 @@ Layout of a store directory::
     PATH/
       zarr.json          root group; attrs: format, schema_version
       manifest.json      splits, generating config and its hash, package version, episodes
+      .lock              the writer lock (flock) and who holds it: pid, host, command
       episodes/<id>/     one finished episode (a Zarr group; see ``schema``)
       .staging/<...>/    episodes being written; never read, removed on the next open for writing
 
+One process writes a store at a time: :meth:`EpisodeStore.create` takes an exclusive ``flock`` on
+``.lock`` (released when the store is closed or garbage-collected, and by the kernel when the
+process exits or is killed); a second writer gets :class:`StoreBusy` naming the holder.
 An episode is written into ``.staging`` and renamed into ``episodes/`` only after every array
 and its checksum are on disk, so a killed writer never leaves a visible partial episode.
+An episode counts as present only when complete (see :func:`episode_incompleteness`): its group
+records a checksum for every array, and every one of those arrays is on disk. A directory in
+``episodes/`` that is not complete (left by an older version whose writers could race) is never
+read; the next collect or import rewrites it.
 Only the process that owns the run (the collector's parent, the importer) writes the manifest,
 always through a temporary file and an atomic rename.
 """
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
+import fcntl
 import hashlib
 import json
 import math
 import os
 import shutil
+import socket
+import sys
+import threading
 import uuid
+import weakref
 import zlib
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -45,6 +59,7 @@ from aquajepa.data.schema import (
 STORE_FORMAT = "aquajepa-episodes"
 SPLITS = ("train", "val", "test")
 MANIFEST_NAME = "manifest.json"
+LOCK_NAME = ".lock"
 TIME_CHUNK_IMAGES = 32   # ticks per chunk for camera/sonar (about 1.2-1.6 MB raw at 96x128)
 TIME_CHUNK_VECTORS = 1024  # ticks per chunk for small per-tick vectors (one chunk per episode)
 
@@ -59,6 +74,86 @@ class SchemaVersionError(StoreError):
 
 class EpisodeReadError(StoreError):
     """An episode's arrays could not be read back intact (corrupted, truncated or missing chunks)."""
+
+
+class StoreBusy(StoreError):
+    """Another process is writing the store (it holds ``PATH/.lock``)."""
+
+
+class IncompleteStoreError(StoreError):
+    """Planned episodes of the store are missing or incomplete (the message names them)."""
+
+
+def episode_incompleteness(episode_dir: Path) -> str | None:
+    """Why ``episode_dir`` is not a complete episode, or None when it is.
+
+    Complete: the group's ``zarr.json`` holds the checksums (written last) and every array they
+    name, including ``time`` and the model arrays, has its own metadata on disk. A group without
+    its arrays (its staging directory removed by a concurrent writer of an older version) is not.
+    Damaged chunks are found by the checksums when the arrays are read.
+    """
+    meta = episode_dir / "zarr.json"
+    if not meta.is_file():
+        return "not stored"
+    try:
+        attrs = json.loads(meta.read_text()).get("attributes", {})
+    except (OSError, json.JSONDecodeError, AttributeError) as exc:
+        return f"unreadable group metadata ({exc})"
+    checksums = attrs.get("checksums") if isinstance(attrs, dict) else None
+    if not isinstance(checksums, dict):
+        return "no checksums (incomplete write)"
+    missing = [name for name in ("time", *MODEL_ARRAYS) if name not in checksums]
+    missing += [name for name in checksums if not (episode_dir / name / "zarr.json").is_file()]
+    if missing:
+        shown = ", ".join(missing[:4]) + (f" and {len(missing) - 4} more" if len(missing) > 4 else "")
+        return f"arrays missing on disk: {shown}"
+    return None
+
+
+def _lock_holder_text() -> str:
+    """Who holds the writer lock, for the message a second writer gets: pid, host, command line."""
+    argv = sys.argv or [""]
+    program = "python -c" if argv[0] in ("-c", "") else Path(argv[0]).name
+    command = " ".join([program, *argv[1:]])
+    return f"pid {os.getpid()} on {socket.gethostname()}: {command[:200]}"
+
+
+class _WriterLock:
+    """An exclusive ``flock`` on ``ROOT/.lock``, shared by every store object of this process on ROOT."""
+
+    _held: dict[Path, _WriterLock] = {}
+    _guard = threading.Lock()
+
+    def __init__(self, key: Path, fd: int):
+        self.key, self.fd, self.refs = key, fd, 1
+
+    @classmethod
+    def acquire(cls, root: Path) -> _WriterLock:
+        key = root.resolve()
+        with cls._guard:
+            held = cls._held.get(key)
+            if held is not None:
+                held.refs += 1
+                return held
+            fd = os.open(key / LOCK_NAME, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                holder = os.pread(fd, 4096, 0).decode(errors="replace").strip() or "holder unknown"
+                os.close(fd)
+                raise StoreBusy(f"{root}: being written by another process ({holder}); wait for it to "
+                                "finish or use another --out") from None
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, (_lock_holder_text() + "\n").encode(), 0)
+            cls._held[key] = lock = cls(key, fd)
+            return lock
+
+    def release(self) -> None:
+        with self._guard:
+            self.refs -= 1
+            if self.refs == 0:
+                self._held.pop(self.key, None)
+                os.close(self.fd)  # closing the only descriptor drops the flock
 
 
 def config_hash(config: Mapping[str, Any]) -> str:
@@ -125,6 +220,27 @@ class EpisodeStore:
         self.path = Path(path)
         self.episodes_dir = self.path / "episodes"
         self.staging_dir = self.path / ".staging"
+        self._release_lock: Callable[[], None] | None = None
+
+    def _lock_for_writing(self) -> None:
+        """Take the store's writer lock until :meth:`close` (or this object is collected)."""
+        lock = _WriterLock.acquire(self.path)
+        self._release_lock = weakref.finalize(self, lock.release)
+
+    def close(self) -> None:
+        """Release the writer lock taken by :meth:`create`, removing an empty staging directory first
+        (a no-op for a store opened for reading)."""
+        if self._release_lock is not None:
+            with contextlib.suppress(OSError):  # only if empty
+                self.staging_dir.rmdir()
+            self._release_lock()
+            self._release_lock = None
+
+    def __enter__(self) -> EpisodeStore:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
     # ----------------------------------------------------------------- opening
     @classmethod
@@ -147,30 +263,45 @@ class EpisodeStore:
                splits: Mapping[str, Sequence[str]]) -> EpisodeStore:
         """Create a store, or reopen one made with the same config (same hash) to resume it.
 
-        ``splits`` maps train/val/test to planned episode ids. Leftover staging directories of an
+        ``splits`` maps train/val/test to planned episode ids. The returned store holds the writer
+        lock (use it as a context manager, or :meth:`close` it); raises :class:`StoreBusy` naming
+        the holder when another process is writing the store. Leftover staging directories of an
         interrupted run are removed.
         """
-        from aquajepa import __version__
-
         store = cls(path)
         digest = config_hash(config)
-        if (store.path / MANIFEST_NAME).exists():
-            store = cls.open(path)
-            if store.manifest.get("config_hash") != digest:
-                raise StoreError(f"{store.path}: existing store was generated with config hash "
-                                 f"{store.manifest.get('config_hash')}, this run has {digest}; "
+        if not (store.path / MANIFEST_NAME).exists():
+            if store.path.exists() and any(p.name != LOCK_NAME for p in store.path.iterdir()):
+                raise StoreError(f"{store.path}: exists, is not empty and is not an episode store")
+            _check_splits(splits)
+        else:
+            cls.open(path)  # format and version first: no lock file is left in a folder that is refused
+        store.path.mkdir(parents=True, exist_ok=True)
+        store._lock_for_writing()
+        try:
+            store._create_locked(config, digest, splits)
+        except BaseException:
+            store.close()
+            raise
+        return store
+
+    def _create_locked(self, config: Mapping[str, Any], digest: str, splits: Mapping[str, Sequence[str]]) -> None:
+        from aquajepa import __version__
+
+        if (self.path / MANIFEST_NAME).exists():  # checked again: another creator may have finished first
+            self.open(self.path)
+            if self.manifest.get("config_hash") != digest:
+                raise StoreError(f"{self.path}: existing store was generated with config hash "
+                                 f"{self.manifest.get('config_hash')}, this run has {digest}; "
                                  "use another --out or the original settings")
-            store.clean_staging()
-            return store
-        if store.path.exists() and any(store.path.iterdir()):
-            raise StoreError(f"{store.path}: exists, is not empty and is not an episode store")
-        _check_splits(splits)
+            self.clean_staging()
+            return
         import zarr
 
-        store.episodes_dir.mkdir(parents=True, exist_ok=True)
-        zarr.open_group(store=str(store.path), mode="a", zarr_format=3).attrs.update(
+        self.episodes_dir.mkdir(parents=True, exist_ok=True)
+        zarr.open_group(store=str(self.path), mode="a", zarr_format=3).attrs.update(
             {"format": STORE_FORMAT, "schema_version": SCHEMA_VERSION})
-        store.write_manifest({
+        self.write_manifest({
             "format": STORE_FORMAT,
             "schema_version": SCHEMA_VERSION,
             "package_version": __version__,
@@ -181,7 +312,6 @@ class EpisodeStore:
             "episodes": {},
             "rejections": [],
         })
-        return store
 
     # ---------------------------------------------------------------- manifest
     @property
@@ -234,14 +364,39 @@ class EpisodeStore:
                 "duration": attrs["duration"], "source": attrs.get("source", "unknown")}
 
     # ----------------------------------------------------------------- listing
-    def finished_ids(self) -> list[str]:
-        """Ids of episodes fully written (renamed out of staging), sorted."""
+    def _stored_dirs(self) -> list[Path]:
         if not self.episodes_dir.is_dir():
             return []
-        return sorted(p.name for p in self.episodes_dir.iterdir() if (p / "zarr.json").is_file())
+        return sorted(p for p in self.episodes_dir.iterdir() if p.is_dir() and not p.name.startswith("."))
+
+    def finished_ids(self) -> list[str]:
+        """Ids of complete episodes (see :func:`episode_incompleteness`), sorted."""
+        return [p.name for p in self._stored_dirs() if episode_incompleteness(p) is None]
+
+    def broken_episodes(self) -> dict[str, str]:
+        """Episode directories that are not complete episodes: id -> what is wrong."""
+        found = {p.name: episode_incompleteness(p) for p in self._stored_dirs()}
+        return {eid: problem for eid, problem in found.items() if problem is not None}
 
     def has_episode(self, episode_id: str) -> bool:
-        return (self.episodes_dir / episode_id / "zarr.json").is_file()
+        """True when ``episode_id`` is stored complete (a group without its arrays is not)."""
+        return episode_incompleteness(self.episodes_dir / episode_id) is None
+
+    def missing_planned(self) -> dict[str, str]:
+        """Planned episodes that are not stored complete: id -> "split: what is wrong"."""
+        manifest = self.manifest
+        return {eid: f"{split}: {problem}" for split in SPLITS for eid in manifest["splits"].get(split, [])
+                if (problem := episode_incompleteness(self.episodes_dir / eid)) is not None}
+
+    def require_complete(self) -> None:
+        """Raise :class:`IncompleteStoreError` naming every planned episode that is missing or incomplete."""
+        missing = self.missing_planned()
+        if missing:
+            shown = "; ".join(f"{eid} ({why})" for eid, why in list(missing.items())[:5])
+            more = f"; and {len(missing) - 5} more" if len(missing) > 5 else ""
+            raise IncompleteStoreError(
+                f"{self.path}: {len(missing)} planned episode(s) missing or incomplete: {shown}{more}; "
+                "rerun the collect (or import) with the same settings to complete the store")
 
     def episode_ids(self, split: str | None = None) -> list[str]:
         """Finished episodes of ``split`` (all splits when None), in manifest order."""
@@ -267,7 +422,8 @@ class EpisodeStore:
         """Validate (fail-closed) and write ``episode``; visible only once complete.
 
         Raises :class:`~aquajepa.data.schema.EpisodeRejected` (nothing written) when the episode
-        breaks the schema and ``FileExistsError`` if the id is already stored.
+        breaks the schema and ``FileExistsError`` if the id is already stored complete; an
+        incomplete directory of that id (see :meth:`broken_episodes`) is replaced.
         """
         import zarr
 
@@ -276,7 +432,7 @@ class EpisodeStore:
         if not eid or "/" in eid or eid.startswith("."):
             raise ValueError(f"invalid episode_id {eid!r}")
         final = self.episodes_dir / eid
-        if final.exists():
+        if self.has_episode(eid):
             raise FileExistsError(f"{self.path}: episode {eid!r} already stored")
         self.staging_dir.mkdir(parents=True, exist_ok=True)
         staging = self.staging_dir / f"{eid}.{os.getpid()}.{uuid.uuid4().hex[:8]}"
@@ -304,7 +460,15 @@ class EpisodeStore:
                 "checksums": checksums,
             })
             group.attrs.update(attrs)  # last: a group without checksums is never renamed into place
+            problem = episode_incompleteness(staging)
+            if problem is not None:  # its staging directory was removed under it
+                raise EpisodeReadError(f"episode {eid!r}: staging copy lost while writing ({problem}); "
+                                       "is another process writing this store?")
             self.episodes_dir.mkdir(parents=True, exist_ok=True)
+            if final.exists():  # an incomplete episode (older version): replaced, never read
+                discarded = self.staging_dir / f"{eid}.incomplete.{os.getpid()}.{uuid.uuid4().hex[:8]}"
+                os.rename(final, discarded)
+                shutil.rmtree(discarded, ignore_errors=True)
             os.rename(staging, final)
         except BaseException:
             shutil.rmtree(staging, ignore_errors=True)
@@ -315,8 +479,11 @@ class EpisodeStore:
     def _group(self, episode_id: str):
         import zarr
 
-        if not self.has_episode(episode_id):
+        problem = episode_incompleteness(self.episodes_dir / episode_id)
+        if problem == "not stored":
             raise StoreError(f"{self.path}: no finished episode {episode_id!r}")
+        if problem is not None:
+            raise EpisodeReadError(f"episode {episode_id!r} in {self.path} is incomplete: {problem}")
         try:
             return zarr.open_group(store=str(self.episodes_dir / episode_id), mode="r", zarr_format=3)
         except Exception as exc:  # zarr raises several types for broken metadata
@@ -384,9 +551,15 @@ class EpisodeStore:
                 if eid in seen:
                     problems.append(f"episode {eid!r} is in both {seen[eid]} and {split}")
                 seen[eid] = split
+        broken = self.broken_episodes()
         for eid in planned:
-            if not self.has_episode(eid):
+            if eid in broken:
+                problems.append(f"episode {eid!r} ({seen[eid]}) is incomplete: {broken[eid]}; rerun the collect "
+                                "(or import) with the same settings to rewrite it")
+            elif not self.has_episode(eid):
                 problems.append(f"episode {eid!r} ({seen[eid]}) is planned but not stored")
+        for eid in sorted(set(broken) - set(planned)):
+            problems.append(f"episode {eid!r} is incomplete and in no split: {broken[eid]}")
         for eid in self.finished_ids():
             if eid not in seen:
                 problems.append(f"episode {eid!r} is stored but in no split")

@@ -49,14 +49,14 @@ def synthetic_episode(episode_id: str, num_ticks: int = 30, image_size: tuple[in
 def synthetic_store(path: str | os.PathLike[str], num_episodes: int = 10, num_ticks: int = 30,
                     image_size: tuple[int, int] = (32, 40), sonar_shape: tuple[int, int] = (24, 32),
                     seed: int = 0) -> EpisodeStore:
-    """Write a store of ``num_episodes`` synthetic episodes split 80/10/10; returns it."""
+    """Write a store of ``num_episodes`` synthetic episodes split 80/10/10; returns it (writer lock released)."""
     ids = [f"syn-{i:05d}" for i in range(num_episodes)]
     config = {"generator": "synthetic", "num_episodes": num_episodes, "num_ticks": num_ticks,
               "image_size": list(image_size), "sonar_shape": list(sonar_shape), "seed": seed}
-    store = EpisodeStore.create(path, config, assign_splits(ids, seed))
-    for i, eid in enumerate(ids):
-        if not store.has_episode(eid):
-            store.write_episode(synthetic_episode(eid, num_ticks, image_size, sonar_shape, seed=seed * 100003 + i,
-                                                  t0=100.0 * i))
-    store.sync_manifest()
+    with EpisodeStore.create(path, config, assign_splits(ids, seed)) as store:
+        for i, eid in enumerate(ids):
+            if not store.has_episode(eid):
+                store.write_episode(synthetic_episode(eid, num_ticks, image_size, sonar_shape,
+                                                      seed=seed * 100003 + i, t0=100.0 * i))
+        store.sync_manifest()
     return store

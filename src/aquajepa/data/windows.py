@@ -123,6 +123,10 @@ class WindowDataset:
     returns the batched dict directly (much cheaper than collating single items). Attributes:
     ``proprio_mean``, ``proprio_std`` (15,) float32 over the split's frames; ``episode_ids``;
     ``windows`` (N, 2) int64 of (episode index, start tick).
+
+    Raises :class:`~aquajepa.data.store.IncompleteStoreError` naming the planned episodes (of any
+    split) that are missing or incomplete, and :class:`~aquajepa.data.store.EpisodeReadError` naming
+    an episode of the split whose arrays fail their checksums (with ``verify``).
     """
 
     def __init__(self, store_path: str | os.PathLike[str], split: str, image_size: tuple[int, int] = DEFAULT_IMAGE_SIZE,
@@ -130,6 +134,9 @@ class WindowDataset:
         if horizon < 1:
             raise ValueError(f"horizon must be >= 1, got {horizon}")
         self.store = EpisodeStore.open(store_path)
+        # A store lacking planned episodes (an interrupted or broken collect) is refused, naming them,
+        # rather than silently trained or evaluated on the rest; damaged chunks fail their CRC below.
+        self.store.require_complete()
         self.split = split
         self.image_size = (int(image_size[0]), int(image_size[1]))
         self.horizon = int(horizon)

@@ -69,11 +69,16 @@ def register(app: typer.Typer) -> None:
         if not data.exists():
             raise typer.BadParameter(f"data store {data} does not exist", param_hint="--data")
 
+        from aquajepa.data.store import StoreError
         from aquajepa.data.windows import WindowDataset
         from aquajepa.train.trainer import NonFiniteLossError, train_method
 
-        train_set = WindowDataset(data, "train", image_size=size)
-        val_set = WindowDataset(data, "val", image_size=size)
+        try:  # refuses a store lacking planned episodes or failing a checksum, naming the episodes
+            train_set = WindowDataset(data, "train", image_size=size)
+            val_set = WindowDataset(data, "val", image_size=size)
+        except StoreError as error:
+            typer.echo(f"error: {error}", err=True)
+            raise typer.Exit(code=2) from None
         for s in seed:
             run_dir = out / method / f"seed{s}"
             try:
