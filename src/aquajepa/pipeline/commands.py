@@ -21,6 +21,7 @@ from aquajepa.pipeline.executors import RunResult, make_executor, run_graph
 from aquajepa.pipeline.graph import ARTIFACTS, LOGS, WORK, JobGraph, artifact_exists, atomic_write_text
 from aquajepa.pipeline.manifest import Manifest, ManifestReporter
 from aquajepa.pipeline.progress import MultiReporter, Reporter, make_reporter
+from aquajepa.pipeline.run_dir import RUN_LOCK, NotARunDir, claim_run_dir
 from aquajepa.pipeline.stages import build_jobs
 
 RESOLVED_PRESET = "preset.yaml"
@@ -47,7 +48,7 @@ class PipelineOutcome:
 def run_dir_lock(run_dir: Path) -> Iterator[None]:
     """Hold ``RUN/.lock`` for the whole run so two drivers never share one run directory."""
     run_dir.mkdir(parents=True, exist_ok=True)
-    with open(run_dir / ".lock", "a") as handle:
+    with open(run_dir / RUN_LOCK, "a") as handle:
         try:
             fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -105,9 +106,11 @@ def run_pipeline(preset: Preset, run_dir: str | os.PathLike[str], *, executor: s
     """Build the preset's graph and run what is missing in ``run_dir``; returns the outcome (a failed
     job does not raise: see ``outcome.result.failures``). ``functions`` replaces stage functions
     (see :func:`~aquajepa.pipeline.stages.build_jobs`); ``ray_runtime_env`` is passed to ``ray.init``
-    when this call starts Ray. Raises :class:`RunDirBusy` if another driver holds ``run_dir``."""
+    when this call starts Ray. Raises :class:`RunDirBusy` if another driver holds ``run_dir`` and
+    :class:`NotARunDir` (touching nothing) if it holds something other than an aquajepa run."""
     run_dir = Path(run_dir).resolve()
     graph = JobGraph(build_jobs(preset, functions))
+    claim_run_dir(run_dir)
     with run_dir_lock(run_dir):
         prune_stale_views(run_dir, graph)
         config = preset.model_dump(mode="json")
@@ -180,7 +183,11 @@ def register(app: typer.Typer) -> None:
             for line in describe_plan(graph, out.resolve()):
                 typer.echo(line)
             return
-        reporter = make_reporter(out, quiet=quiet, json_log=json_log)
+        try:  # the reporter is the first to write into --out: it claims the folder as a run
+            reporter = make_reporter(out, quiet=quiet, json_log=json_log)
+        except NotARunDir as exc:
+            typer.echo(f"error: {exc}", err=True)
+            raise typer.Exit(2) from None
         try:
             outcome = run_pipeline(config, out, executor=executor, workers=workers, address=address,
                                    reporter=reporter, overrides=list(overrides))

@@ -15,6 +15,8 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any
 
+from aquajepa.pipeline.run_dir import claim_run_dir
+
 if TYPE_CHECKING:
     from aquajepa.pipeline.executors import RunResult
     from aquajepa.pipeline.graph import JobGraph
@@ -195,6 +197,7 @@ class RichReporter(Reporter):
 
 def make_reporter(run_dir: Path, quiet: bool = False, json_log: bool = False) -> Reporter:
     """The console reporter the flags ask for, plus the run directory's ``logs/events.jsonl``."""
+    claim_run_dir(Path(run_dir))  # refuses (NotARunDir) a folder that is not a run before writing into it
     (Path(run_dir) / "logs").mkdir(parents=True, exist_ok=True)
     events = JsonReporter(path=Path(run_dir) / "logs" / "events.jsonl")
     if json_log:
