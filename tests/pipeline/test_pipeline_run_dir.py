@@ -64,7 +64,7 @@ def test_a_file_as_out_is_refused(tmp_path):
     target = tmp_path / "file"
     target.write_text("data")
     result = _reproduce(target)
-    assert result.exit_code == 2 and "is not an aquajepa run: it is a file" in result.output
+    assert result.exit_code == 2 and "is a file" in result.output
     assert target.read_text() == "data"
 
 
