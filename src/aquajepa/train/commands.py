@@ -7,6 +7,7 @@ from pathlib import Path
 import typer
 
 from aquajepa.cli_errors import check_output_dir, nonnegative_finite, positive_finite
+from aquajepa.models.image_size import image_size_problem
 from aquajepa.models.registry import DEFAULT_SEEDS
 
 
@@ -16,8 +17,9 @@ def parse_image_size(text: str) -> tuple[int, int]:
         height, width = (int(v) for v in text.lower().split("x"))
     except ValueError:
         raise typer.BadParameter(f"image size must look like 96x128, got {text!r}") from None
-    if height < 16 or width < 16:
-        raise typer.BadParameter(f"image size must be at least 16x16, got {text!r}")
+    problem = image_size_problem((height, width))
+    if problem is not None:
+        raise typer.BadParameter(problem)
     return height, width
 
 
@@ -69,11 +71,16 @@ def register(app: typer.Typer) -> None:
             raise typer.BadParameter(f"data store {data} does not exist", param_hint="--data")
         check_output_dir(out)
 
+        from aquajepa.data.store import StoreError
         from aquajepa.data.windows import WindowDataset
         from aquajepa.train.trainer import NonFiniteLossError, train_method
 
-        train_set = WindowDataset(data, "train", image_size=size)
-        val_set = WindowDataset(data, "val", image_size=size)
+        try:  # refuses a store lacking planned episodes or failing a checksum, naming the episodes
+            train_set = WindowDataset(data, "train", image_size=size)
+            val_set = WindowDataset(data, "val", image_size=size)
+        except StoreError as error:
+            typer.echo(f"error: {error}", err=True)
+            raise typer.Exit(code=2) from None
         for s in seed:
             run_dir = out / method / f"seed{s}"
             try:
