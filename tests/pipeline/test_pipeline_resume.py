@@ -159,8 +159,10 @@ def test_json_log_quiet_and_rich_modes(tmp_path, capfd):
     kinds = [e["event"] for e in events]
     assert kinds[0] == "run_started" and kinds[-1] == "run_finished" and events[-1]["ok"] is True
     assert kinds.count("job_finished") == len(outcome.graph)
-    assert [e["stage"] for e in events if e["event"] == "stage_finished"] == [
-        "collect", "train", "prediction", "closed_loop", "report"]
+    finished = [e["stage"] for e in events if e["event"] == "stage_finished"]
+    # prediction and closed_loop both wait only for train: either may finish first with 2 workers.
+    assert finished[:2] == ["collect", "train"] and finished[-1] == "report"
+    assert sorted(finished[2:4]) == ["closed_loop", "prediction"]
     assert all("wall_s" in e for e in events if e["event"] == "stage_finished")
 
     capfd.readouterr()
