@@ -54,7 +54,7 @@ def register(app: typer.Typer, preset_data: PresetDataReader | None = None) -> N
     ) -> None:
         """Collect the training corpus: randomized scenarios, exploration policy, fail-closed checks."""
         from aquajepa.data.collect import CollectConfig, collect
-        from aquajepa.data.store import StoreError
+        from aquajepa.data.store import StoreBusy, StoreError
 
         check_output_dir(out)
         workers = cap_workers(workers)
@@ -76,8 +76,14 @@ def register(app: typer.Typer, preset_data: PresetDataReader | None = None) -> N
             _fail(str(exc), code=EXIT_INVALID)
         try:
             summary = collect(config, out, workers=workers, progress=progress)
+        except StoreBusy as exc:
+            _fail(str(exc), code=3)
         except (StoreError, ValueError) as exc:
             _fail(str(exc))
+        for eid, why in summary["incomplete_found"].items():
+            outcome = "still missing" if eid in summary["failed_ids"] else "collected again"
+            typer.secho(f"{eid} was incomplete ({why}; left by an interrupted or concurrent writer): {outcome}",
+                        err=True, fg=typer.colors.YELLOW)
         for rejection in summary["rejections"]:
             typer.secho(f"rejected {rejection['episode_id']} attempt {rejection['attempt']}: {rejection['reason']}",
                         err=True, fg=typer.colors.YELLOW)
@@ -152,7 +158,7 @@ def register(app: typer.Typer, preset_data: PresetDataReader | None = None) -> N
         Exit 2 (one line, nothing written) for a bag, topic map or store that cannot be imported.
         """
         from aquajepa.data.rosbag import import_bags, load_topic_map
-        from aquajepa.data.store import StoreError
+        from aquajepa.data.store import StoreBusy, StoreError
 
         if name is not None and len(bags) != 1:
             _fail(f"--name names one bag, got {len(bags)} bags", 2)
@@ -161,6 +167,8 @@ def register(app: typer.Typer, preset_data: PresetDataReader | None = None) -> N
             topic_map = load_topic_map(topics, tolerance_s=tolerance)
             written = import_bags(bags, out, topic_map, split=split, seed=seed, episode_duration=episode_duration,
                                   names=None if name is None else [name])
+        except StoreBusy as exc:  # the importer takes the store's writer lock in EpisodeStore.create
+            _fail(str(exc), code=3)
         except (StoreError, ValueError, OSError) as exc:
             _fail(" ".join(str(exc).split()), 2)
         typer.echo(f"{out}: imported {len(written)} episode(s): {', '.join(written) or '-'}")

@@ -8,19 +8,23 @@ import typer
 
 from aquajepa.cli_errors import check_output_dir, nonnegative_finite, positive_finite
 from aquajepa.facts import TRAINING_SEEDS
+from aquajepa.models.image_size import image_size_problem
 from aquajepa.parsing import parse_image_size
 from aquajepa.train.config import TrainConfig
 
 RECIPE = TrainConfig()  # the option defaults
-MIN_IMAGE_SIZE = 16  # pixels: the image encoders halve the size four times
 
 
 def image_size_option(text: str) -> tuple[int, int]:
-    """``"96x128"`` -> (96, 128), at least 16x16; a clear typer error otherwise."""
+    """``"96x128"`` -> (96, 128), a size the models accept (``aquajepa.models.image_size``); a clear typer error otherwise."""
     try:
-        return parse_image_size(text, minimum=MIN_IMAGE_SIZE)
+        height, width = parse_image_size(text)
     except ValueError as error:
         raise typer.BadParameter(str(error)) from None
+    problem = image_size_problem((height, width))
+    if problem is not None:
+        raise typer.BadParameter(problem)
+    return height, width
 
 
 def register(app: typer.Typer) -> None:
@@ -55,6 +59,7 @@ def register(app: typer.Typer) -> None:
             raise typer.BadParameter(f"data store {data} does not exist", param_hint="--data")
         check_output_dir(out)
 
+        from aquajepa.data.store import StoreError
         from aquajepa.data.windows import WindowDataset
         from aquajepa.train.trainer import NonFiniteLossError, train_method
 
@@ -64,8 +69,12 @@ def register(app: typer.Typer) -> None:
         except ValueError as error:
             raise typer.BadParameter(str(error)) from None
 
-        train_set = WindowDataset(data, "train", image_size=size)
-        val_set = WindowDataset(data, "val", image_size=size)
+        try:  # refuses a store lacking planned episodes or failing a checksum, naming the episodes
+            train_set = WindowDataset(data, "train", image_size=size)
+            val_set = WindowDataset(data, "val", image_size=size)
+        except StoreError as error:
+            typer.echo(f"error: {error}", err=True)
+            raise typer.Exit(code=2) from None
         for s in seed:
             run_dir = out / method / f"seed{s}"
             try:
