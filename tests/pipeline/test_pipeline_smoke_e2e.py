@@ -31,7 +31,7 @@ import smoke_digests  # noqa: E402
 # issue 12 (main at RECORDED_FROM, run with PYTHONPATH at its src). The restructured package must
 # reproduce them bit for bit on this machine (two runs of the same code agree). A change that is
 # meant to change numbers records new digests here and says so in its commit.
-RECORDED_FROM = "9b84dd3"
+RECORDED_FROM = "43d8bee"
 RECORDED_DIGESTS = {
     "closed_loop/ensemble (1)": "768ef0f0b4779ffbb2be01f99ee1b9b71e1217729c058c5cfc2ec8b5854526e8",
     "closed_loop/seedwise (1)": "6245b3403891b53373ed830ba90fac22ae17c6398fe5e2f6aebfdd467d8a2291",
