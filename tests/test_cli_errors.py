@@ -178,7 +178,8 @@ def test_workers_above_the_cpus_are_capped_with_a_note(tmp_path, monkeypatch) ->
 
     def fake_collect(config, out, workers, progress):
         asked["collect"] = workers
-        return {"rejections": [], "written": 0, "skipped": 3, "failed": 0, "seconds": 0.0}
+        return {"rejections": [], "written": 0, "skipped": 3, "failed": 0, "seconds": 0.0,
+                "incomplete_found": {}, "failed_ids": []}
 
     def fake_run_study(*args, workers, **kwargs):
         asked["benchmark"] = workers

@@ -48,7 +48,7 @@ def test_atomic_write_publishes_the_umask_mode_even_over_a_private_replacement(u
 
 
 def test_checkpoint_files_follow_the_umask(umask, tmp_path) -> None:
-    model = WorldModel(get("recurrent"), (16, 16), torch.zeros(15), torch.ones(15), seed=1)
+    model = WorldModel(get("recurrent"), (16, 24), torch.zeros(15), torch.ones(15), seed=1)
     directory = save_checkpoint(model, tmp_path / "ckpt", {"selected_epoch": 0})
     names = sorted(p.name for p in directory.iterdir())
     assert names == ["config.json", "metrics.json", "model.safetensors"]
