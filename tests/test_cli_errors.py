@@ -169,8 +169,8 @@ def test_collect_config_rejects_a_non_finite_duration() -> None:
 
 
 def test_workers_above_the_cpus_are_capped_with_a_note(tmp_path, monkeypatch) -> None:
+    import aquajepa.benchmark.runner
     import aquajepa.data.collect
-    import aquajepa.evaluation.closed_loop
 
     monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1, 2})  # 3 CPUs in this process's mask
     assert cli_errors.available_cpus() == 3
@@ -186,7 +186,7 @@ def test_workers_above_the_cpus_are_capped_with_a_note(tmp_path, monkeypatch) ->
         raise ValueError("stopped here")
 
     monkeypatch.setattr(aquajepa.data.collect, "collect", fake_collect)
-    monkeypatch.setattr(aquajepa.evaluation.closed_loop, "run_study", fake_run_study)
+    monkeypatch.setattr(aquajepa.benchmark.runner, "run_study", fake_run_study)
     note = "note: --workers 64 is more than the 3 CPU(s) available; using 3"
     result = _invoke(["collect", "--out", tmp_path / "store", "--episodes", 3, "--workers", 64, "--no-progress"])
     assert result.exit_code == 0 and result.stderr.strip() == note

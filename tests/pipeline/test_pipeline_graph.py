@@ -246,6 +246,33 @@ def test_fingerprint_covers_the_kernel_and_package_data(tmp_path, monkeypatch):
     assert after_topics["collect"] != after_kernel["collect"] and after_topics["train"] != after_kernel["train"]
 
 
+def test_each_stage_is_fingerprinted_by_the_stages_it_is_built_from(tmp_path, monkeypatch):
+    # Editing the report re-makes only the report; the benchmark's code is the closed loop's (and
+    # the report's, which draws its scenes); the bottom modules are everyone's.
+    import shutil
+    from pathlib import Path
+
+    import aquajepa
+    from aquajepa.pipeline import stages
+
+    package = tmp_path / "aquajepa"
+    shutil.copytree(Path(aquajepa.__file__).parent, package, ignore=shutil.ignore_patterns("__pycache__"))
+    monkeypatch.setattr(stages, "__file__", str(package / "pipeline" / "stages.py"))
+
+    def changed_by(relative: str) -> set[str]:
+        before = stages.stage_code_fingerprints()
+        path = package / relative
+        path.write_text(path.read_text() + "\n# edited\n")
+        after = stages.stage_code_fingerprints()
+        return {stage for stage in before if before[stage] != after[stage]}
+
+    assert changed_by("evaluation/report.py") == {"report"}
+    assert changed_by("evaluation/prediction.py") == {"prediction", "report"}
+    assert changed_by("benchmark/runner.py") == {"closed_loop", "report"}
+    assert changed_by("control/rollout.py") == {"closed_loop"}
+    assert changed_by("facts.py") == set(stages.STAGE_CODE)
+
+
 def test_projected_makespan_follows_dependencies_and_slots():
     from aquajepa.pipeline.executors import project_makespan
 

@@ -18,18 +18,16 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import torch
 
-from aquajepa.control.candidates import HORIZON, PrimitiveBasis, build_candidates
+from aquajepa.control.candidates import PrimitiveBasis, build_candidates
 from aquajepa.control.residual import RESIDUAL_ALPHA, RESIDUAL_CLIP, update_residual
+from aquajepa.facts import CONTROL_DT, HORIZON, SONAR_PROFILE_BINS
 
-CONTROL_DT = 0.1  # s per command; mirrors aquajepa.sim.CONTROL_DT (10 Hz)
-REPLAN_EVERY = 5  # env steps between replans: 2 Hz
 VELOCITY_CAP = 0.40  # m/s, on the norm of v*
-PROFILE_BINS = 32
-NEAR_BINS = -(-PROFILE_BINS // 3)  # nearest third of 32 bins, rounded up: 11
+NEAR_BINS = -(-SONAR_PROFILE_BINS // 3)  # nearest third of 32 bins, rounded up: 11
 
 
 @dataclass(frozen=True)
@@ -65,7 +63,7 @@ class EnsemblePredictor:
     Members must share an image size and training horizon (they are seeds of one method).
     """
 
-    def __init__(self, models: Sequence) -> None:
+    def __init__(self, models: Sequence[Any]) -> None:
         if not models:
             raise ValueError("an ensemble needs at least one model")
         sizes = {tuple(m.image_size) for m in models}
@@ -77,6 +75,11 @@ class EnsemblePredictor:
         self.models = list(models)
         self.image_size: tuple[int, int] | None = sizes.pop()
         self.horizon: int | None = horizons.pop()
+
+    @property
+    def needs_images(self) -> bool:
+        """Whether any member reads camera or sonar (a state-only ensemble does not)."""
+        return any(m.config.use_camera or m.config.use_sonar for m in self.models)
 
     def __call__(self, inputs: dict[str, torch.Tensor], candidates: torch.Tensor,
                  dt: torch.Tensor) -> dict[str, torch.Tensor]:
@@ -225,9 +228,9 @@ class RecedingHorizonPlanner:
         Returns:
             the :class:`PlanResult`; ``result.commands`` is to be held for ``REPLAN_EVERY`` steps.
         """
-        if self.state is None:
-            self.reset(goal_body.shape[0])
         state = self.state
+        if state is None:
+            state = PlannerState.initial(goal_body.shape[0])
         valid = dvl_valid.to(torch.bool)
         dvl_velocity = dvl_velocity.to(torch.float32)
         residual = state.residual

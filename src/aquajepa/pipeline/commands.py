@@ -16,10 +16,18 @@ from typing import Any
 import typer
 import yaml
 
+from aquajepa.atomic import atomic_write_text
 from aquajepa.cli_errors import available_cpus, cap_workers, check_output_dir
 from aquajepa.pipeline.config import Preset, PresetError, load_preset
-from aquajepa.pipeline.executors import RunResult, make_executor, run_graph
-from aquajepa.pipeline.graph import ARTIFACTS, LOGS, WORK, JobGraph, artifact_exists, atomic_write_text
+from aquajepa.pipeline.executors import make_executor, run_graph
+from aquajepa.pipeline.graph import (
+    ARTIFACTS,
+    LOGS,
+    WORK,
+    JobGraph,
+    RunResult,
+    artifact_exists,
+)
 from aquajepa.pipeline.manifest import Manifest, ManifestReporter
 from aquajepa.pipeline.progress import MultiReporter, Reporter, make_reporter
 from aquajepa.pipeline.run_dir import RUN_LOCK, NotARunDir, claim_run_dir

@@ -32,8 +32,7 @@ from collections.abc import Callable, Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
-from aquajepa.atomic import atomic_write_text as _atomic_write_text
-from aquajepa.atomic import remove_torn_temporaries
+from aquajepa.atomic import atomic_write_json, remove_torn_temporaries
 
 GRAPH_SCHEMA = 1  # bump to invalidate every artifact key when the artifact layout changes
 RECORD_NAME = "_job.json"
@@ -98,6 +97,22 @@ class Job:
 
 
 @dataclasses.dataclass
+class RunResult:
+    """Outcome of one pass over the graph: per-job status (``cached``, ``run``, ``failed``, ``skipped``)."""
+
+    status: dict[str, str]
+    records: dict[str, dict[str, Any]]
+    failures: list[JobFailed]
+    stage_timings: dict[str, dict[str, Any]]
+    started: float
+    finished: float
+
+    @property
+    def ok(self) -> bool:
+        return not self.failures and all(s in ("cached", "run") for s in self.status.values())
+
+
+@dataclasses.dataclass
 class TaskContext:
     """What a stage function receives: its params, input artifact directories and where to write."""
 
@@ -154,11 +169,14 @@ def _source_files(directory: Path) -> list[Path]:
 
 def source_fingerprint(directories: Iterable[Path]) -> str:
     """sha256 (16 hex digits) over every source file below ``directories`` (relative names and
-    contents): ``.py``, the C++ kernels, YAML package data and anything else except caches."""
+    contents): ``.py``, the C++ kernels, YAML package data and anything else except caches. An
+    entry that is a file (a single module) counts as itself."""
     digest = hashlib.sha256()
     for directory in sorted(Path(d) for d in directories):
-        for path in _source_files(directory):
-            digest.update(f"{directory.name}/{path.relative_to(directory)}\0".encode())
+        files = [directory] if directory.is_file() else _source_files(directory)
+        for path in files:
+            name = directory.name if path == directory else f"{directory.name}/{path.relative_to(directory)}"
+            digest.update(f"{name}\0".encode())
             digest.update(hashlib.sha256(path.read_bytes()).digest())
     return digest.hexdigest()[:16]
 
@@ -230,12 +248,6 @@ def artifact_exists(run_dir: Path, key: str) -> bool:
 
 def read_record(run_dir: Path, key: str) -> dict[str, Any]:
     return json.loads((artifact_dir(run_dir, key) / RECORD_NAME).read_text())
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` via a temporary file in the same directory, fsync and ``os.replace``
-    (mode 0666 & ~umask, see :func:`aquajepa.atomic.atomic_write`)."""
-    _atomic_write_text(path, text, fsync=True)
 
 
 def atomic_symlink(target: Path, link: Path) -> None:
@@ -363,7 +375,7 @@ def execute_job(spec: Mapping[str, Any]) -> dict[str, Any]:
                   "started": started, "finished": finished, "duration_s": finished - started,
                   "host": socket.gethostname(), "pid": os.getpid(), "cpus": spec["cpus"], "gpus": spec["gpus"]}
         remove_torn_temporaries(work)
-        atomic_write_text(work / RECORD_NAME, json.dumps(record, indent=2, default=_jsonable))
+        atomic_write_json(work / RECORD_NAME, record, default=_jsonable)
         final.parent.mkdir(parents=True, exist_ok=True)
         os.rename(work, final)  # the commit point: before it there is no artifact, after it a whole one
         return record

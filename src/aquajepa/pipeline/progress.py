@@ -18,8 +18,7 @@ from typing import IO, TYPE_CHECKING, Any
 from aquajepa.pipeline.run_dir import claim_run_dir
 
 if TYPE_CHECKING:
-    from aquajepa.pipeline.executors import RunResult
-    from aquajepa.pipeline.graph import JobGraph
+    from aquajepa.pipeline.graph import JobGraph, RunResult
 
 
 class Reporter:

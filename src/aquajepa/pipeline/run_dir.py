@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from aquajepa.pipeline.graph import atomic_write_text
+from aquajepa.atomic import atomic_write_text
 
 RUN_MARKER = ".aquajepa-run"
 RUN_LOCK = ".lock"  # the driver's lock (``commands.run_dir_lock``); alone it does not make a folder a run

@@ -8,27 +8,23 @@ after the last completed epoch. All files are written to a temporary name and re
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Iterable, Mapping
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
 import torch
 
-from aquajepa.atomic import remove_torn_temporaries
+from aquajepa.atomic import atomic_write, atomic_write_json, remove_torn_temporaries
 from aquajepa.models import registry
-from aquajepa.models.registry import DEFAULT_SEEDS  # noqa: F401  (re-exported for the pipeline)
 from aquajepa.models.world_model import WorldModel
 from aquajepa.progress import count_bar
-from aquajepa.train.batches import iterate_batches, num_batches
-from aquajepa.train.checkpoint import (
-    METRICS_FILE,
-    SCHEMA_VERSION,
-    atomic_write,
-    atomic_write_json,
-    save_checkpoint,
-)
+from aquajepa.train.batches import WindowSource, iterate_batches, num_batches
+from aquajepa.train.checkpoint import METRICS_FILE, SCHEMA_VERSION, save_checkpoint
+from aquajepa.train.config import TrainConfig
+from aquajepa.train.metrics import prediction_metrics
 from aquajepa.train.objective import training_losses
 
 STATE_FILE = Path("last") / "state.pt"
@@ -48,26 +44,6 @@ GAP_SLOPE = 50.0
 
 class NonFiniteLossError(RuntimeError):
     """Training produced a NaN or infinite loss; the last good checkpoint is left in place."""
-
-
-@dataclass(frozen=True)
-class TrainConfig:
-    """The shared recipe (SPEC section 5). ``epochs`` comes from the preset (paper: 18)."""
-
-    epochs: int = 18
-    batch_size: int = 64
-    lr: float = 3e-4
-    weight_decay: float = 1e-4
-    amp: bool = True
-    eval_batch_size: int = 128
-    num_workers: int = 0
-
-    def __post_init__(self) -> None:
-        for name in ("epochs", "batch_size", "eval_batch_size"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"TrainConfig.{name} must be >= 1, got {getattr(self, name)}")
-        if self.lr <= 0 or self.weight_decay < 0 or self.num_workers < 0:
-            raise ValueError(f"TrainConfig: invalid lr/weight_decay/num_workers in {self}")
 
 
 def selection_score(metrics: Mapping[str, float], rule: str) -> float:
@@ -103,31 +79,31 @@ def derive_seed(seed: int, epoch: int, stream: int) -> int:
     return (seed * 1_000_003 + epoch * 7_919 + stream * 104_729) % (2**63 - 1)
 
 
-def make_optimizer(model: WorldModel, lr: float, weight_decay: float) -> torch.optim.Optimizer:
+def make_optimizer(model: WorldModel, learning_rate: float, weight_decay: float) -> torch.optim.Optimizer:
     """AdamW over the trainable parameters; the fused kernel (one op for all tensors) where available."""
     params = [p for p in model.parameters() if p.requires_grad]
     try:
-        return torch.optim.AdamW(params, lr=lr, weight_decay=weight_decay, fused=True)
+        return torch.optim.AdamW(params, lr=learning_rate, weight_decay=weight_decay, fused=True)
     except (RuntimeError, TypeError):
-        return torch.optim.AdamW(params, lr=lr, weight_decay=weight_decay, foreach=True)
+        return torch.optim.AdamW(params, lr=learning_rate, weight_decay=weight_decay, foreach=True)
 
 
-def dataset_image_size(dataset: torch.utils.data.Dataset) -> tuple[int, int]:
+def dataset_image_size(dataset: WindowSource) -> tuple[int, int]:
     """(H, W) of a window dataset's camera images (from its first item)."""
-    if len(dataset) == 0:  # type: ignore[arg-type]
+    if len(dataset) == 0:
         raise ValueError("dataset is empty")
     camera = dataset[0]["camera"]
     return int(camera.shape[-2]), int(camera.shape[-1])
 
 
-def dataset_horizon(dataset: torch.utils.data.Dataset) -> int:
+def dataset_horizon(dataset: WindowSource) -> int:
     """K, the number of commands per window (``actions`` is (K, 8)) of a window dataset."""
-    if len(dataset) == 0:  # type: ignore[arg-type]
+    if len(dataset) == 0:
         raise ValueError("dataset is empty")
     return int(dataset[0]["actions"].shape[0])
 
 
-def dataset_normalization(dataset: torch.utils.data.Dataset) -> tuple[torch.Tensor, torch.Tensor]:
+def dataset_normalization(dataset: WindowSource) -> tuple[torch.Tensor, torch.Tensor]:
     """``proprio_mean``/``proprio_std`` (15,) of a window dataset; a clear error if absent."""
     try:
         mean, std = dataset.proprio_mean, dataset.proprio_std  # type: ignore[attr-defined]
@@ -170,12 +146,11 @@ def train_epoch(model: WorldModel, optimizer: torch.optim.Optimizer, loader: Ite
     return {k: float(v) / max(steps, 1) for k, v in sums.items()}
 
 
-def train_method(method: str, seed: int, train_dataset: torch.utils.data.Dataset,
-                 val_dataset: torch.utils.data.Dataset, out_dir: str | Path, epochs: int = 18,
-                 batch_size: int = 64, lr: float = 3e-4, weight_decay: float = 1e-4, amp: bool = True,
-                 device: str = "cpu", num_workers: int = 0, resume: bool = True, progress: bool = True,
+def train_method(method: str, seed: int, train_dataset: WindowSource,
+                 val_dataset: WindowSource, out_dir: str | Path, recipe: TrainConfig = TrainConfig(),
+                 device: str = "cpu", resume: bool = True, progress: bool = True,
                  num_threads: int | None = None) -> Path:
-    """Train one method with one seed; returns ``out_dir``, the selected checkpoint directory.
+    """Train one method with one seed by ``recipe``; returns ``out_dir``, the selected checkpoint directory.
 
     Datasets yield window dicts (docs/interfaces.md); ``train_dataset`` provides the proprio
     normalization. With ``resume`` an interrupted run continues after its last completed epoch and
@@ -183,8 +158,6 @@ def train_method(method: str, seed: int, train_dataset: torch.utils.data.Dataset
     Raises NonFiniteLossError (keeping the last good checkpoint) on a NaN/inf loss.
     """
     config = registry.get(method)
-    recipe = TrainConfig(epochs=epochs, batch_size=batch_size, lr=lr, weight_decay=weight_decay, amp=amp,
-                         num_workers=num_workers)
     if num_threads is not None:
         torch.set_num_threads(num_threads)
     device_t = torch.device(device)
@@ -200,7 +173,7 @@ def train_method(method: str, seed: int, train_dataset: torch.utils.data.Dataset
 
     torch.manual_seed(seed)
     model = WorldModel(config, image_size, mean, std, horizon=horizon, seed=seed).to(device_t)
-    optimizer = make_optimizer(model, recipe.lr, recipe.weight_decay)
+    optimizer = make_optimizer(model, recipe.learning_rate, recipe.weight_decay)
     run_info = {"method": method, "seed": seed, "image_size": list(image_size), "horizon": horizon,
                 "schema_version": SCHEMA_VERSION}
     extra_config = {"train": asdict(recipe), "torch_version": torch.__version__}
@@ -224,10 +197,8 @@ def train_method(method: str, seed: int, train_dataset: torch.utils.data.Dataset
             save_checkpoint(model, out_dir, _metrics_document(best, history, config.selection),
                             {**extra_config, "epoch": best["epoch"]}, state_dict=best["model"])
 
-    from aquajepa.evaluation.prediction import prediction_metrics
-
-    drop_last = len(train_dataset) > recipe.batch_size  # type: ignore[arg-type]
-    steps_per_epoch = num_batches(len(train_dataset), recipe.batch_size, drop_last)  # type: ignore[arg-type]
+    drop_last = len(train_dataset) > recipe.batch_size
+    steps_per_epoch = num_batches(len(train_dataset), recipe.batch_size, drop_last)
     with count_bar("[bold]{task.description}", "loss {task.fields[loss]}", enabled=progress) as bar:
         for epoch in range(start_epoch, recipe.epochs):
             # Batches are gathered in this thread: a reader thread next to torch's two OpenMP
@@ -255,10 +226,11 @@ def train_method(method: str, seed: int, train_dataset: torch.utils.data.Dataset
                 save_checkpoint(model, out_dir, _metrics_document(best, history, config.selection),
                                 {**extra_config, "epoch": epoch + 1})
             else:
-                atomic_write_json(out_dir / METRICS_FILE, _metrics_document(best, history, config.selection))
+                atomic_write_json(out_dir / METRICS_FILE, _metrics_document(best, history, config.selection),
+                                  sort_keys=True)
             state = {"run": run_info, "epoch": epoch + 1, "model": model.state_dict(),
                      "optimizer": optimizer.state_dict(), "history": history, "best": best}
-            atomic_write(state_path, lambda tmp, state=state: torch.save(state, tmp))
+            atomic_write(state_path, functools.partial(torch.save, state))
     if best is None:
         raise RuntimeError(f"{method} seed {seed}: no epoch completed (epochs={recipe.epochs})")
     return out_dir

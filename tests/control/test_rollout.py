@@ -1,4 +1,4 @@
-"""Closed loop: oracle planning, 2 Hz hold, DVL-loss handling, reactive law, metrics."""
+"""The closed-loop rollout: oracle planning, 2 Hz hold, DVL-loss handling, reactive law, metrics."""
 
 from __future__ import annotations
 
@@ -7,17 +7,18 @@ import pytest
 import torch
 
 from aquajepa.control.candidates import PrimitiveBasis, build_candidates, candidate_names
-from aquajepa.control.planner import REPLAN_EVERY, desired_velocity
-from aquajepa.evaluation.closed_loop import (
+from aquajepa.control.planner import desired_velocity
+from aquajepa.control.rollout import (
     PlannerController,
     ReactiveController,
     episode_metrics,
     goal_in_body,
-    quaternion_to_matrix,
     run_episodes,
     zero_invalid_dvl,
 )
+from aquajepa.facts import REPLAN_EVERY
 from aquajepa.sim import BatchedUnderwaterEnv, SensorConfig
+from aquajepa.sim.frames import quaternion_to_matrix
 from aquajepa.sim.vehicle import allocation_matrix
 
 SENSORS = SensorConfig(image_height=32, image_width=40)
@@ -187,17 +188,18 @@ def test_episode_metrics_by_hand():
 
 
 def test_a_model_trained_for_another_horizon_is_recorded_and_refused_by_the_planner(basis, tmp_path):
-    from aquajepa.control.candidates import HORIZON
     from aquajepa.control.planner import EnsemblePredictor, RecedingHorizonPlanner
-    from aquajepa.evaluation.closed_loop import load_checked_model
+    from aquajepa.control.rollout import load_checked_model
+    from aquajepa.facts import HORIZON
     from aquajepa.train.checkpoint import load_world_model, read_config
+    from aquajepa.train.config import TrainConfig
     from aquajepa.train.synthetic import SyntheticWindowDataset
     from aquajepa.train.trainer import train_method
 
     assert HORIZON == 5
     windows = {k: SyntheticWindowDataset(24, (16, 24), seed=s, horizon=3) for k, s in (("train", 0), ("val", 1))}
-    out = train_method("state_only", 11, windows["train"], windows["val"], tmp_path / "k3", epochs=1,
-                       batch_size=8, progress=False)
+    out = train_method("state_only", 11, windows["train"], windows["val"], tmp_path / "k3",
+                       TrainConfig(epochs=1, batch_size=8), progress=False)
     assert read_config(out)["horizon"] == 3
     model = load_world_model(out)
     assert model.horizon == 3
