@@ -26,7 +26,7 @@ from aquajepa.control.planner import (
     desired_velocity,
     ensemble_std,
     predicted_final_velocity,
-    select_first_command,
+    select_sequence,
 )
 from aquajepa.facts import TRAINING_SEEDS
 from aquajepa.models.registry import get
@@ -70,7 +70,7 @@ def measure(batch: int, models, basis, image_size, repeats: int) -> str:
     def cost_and_argmin(cands, dv_members, profiles):
         costs = candidate_costs(predicted_final_velocity(vel, dv_members, residual), profiles, cands, prev,
                                 desired_velocity(goal))
-        return select_first_command(costs, cands)
+        return select_sequence(costs, cands)
 
     def math_only():
         return cost_and_argmin(build_candidates(basis, goal, prev, vel), dv, profile)

@@ -23,7 +23,7 @@ from aquajepa.control.planner import (
     ensemble_std,
     near_range_cost,
     predicted_final_velocity,
-    select_first_command,
+    select_sequence,
 )
 from aquajepa.control.residual import update_residual
 from aquajepa.sim.vehicle import allocation_matrix
@@ -54,9 +54,14 @@ def test_cost_equals_hand_computation():
     assert costs.shape == (1, 2)
     assert costs[0, 0].item() == pytest.approx(0.1255, abs=1e-6)
     assert costs[0, 1].item() == pytest.approx(0.25, abs=1e-6)
-    best, command = select_first_command(costs, candidates)
+    best, commands = select_sequence(costs, candidates)
     assert best.tolist() == [0]
-    assert torch.allclose(command, torch.full((1, 8), 0.1))
+    assert torch.equal(commands, candidates[:, 0])  # the whole scored sequence runs
+    candidates[0, 0, 1:] = 0.3
+    _, held = select_sequence(costs, candidates, "first")  # the paper's literal reading
+    assert torch.equal(held, torch.full((1, 5, 8), 0.1))
+    with pytest.raises(ValueError, match="execution"):
+        select_sequence(costs, candidates, "last")
     heavy_effort = candidate_costs(final, profile, candidates, previous, target, CostWeights(effort=1.0))
     assert heavy_effort[0, 0].item() == pytest.approx(0.1255 - 0.004 + 4.0, abs=1e-5)
 
@@ -166,11 +171,11 @@ def test_planner_matches_brute_force_and_tracks_state(basis):
     costs = candidate_costs(velocity[None, :, None, :] + out["dv"], out["sonar_profile"], candidates,
                             torch.zeros(2, 8), desired_velocity(goal))
     assert torch.equal(result.best_index, costs.argmin(dim=1))
-    assert torch.allclose(result.commands, candidates[torch.arange(2), costs.argmin(dim=1), 0])
-    assert torch.equal(planner.state.previous_command, result.commands)
+    assert torch.equal(result.commands, candidates[torch.arange(2), costs.argmin(dim=1)])
+    assert torch.equal(planner.state.previous_command, result.commands[:, -1])  # last executed command
     # surge goal -> positive surge force; starboard goal -> negative sway force
     alloc = torch.as_tensor(allocation_matrix(), dtype=torch.float32)
-    assert (alloc @ result.commands[0])[0] > 0 and (alloc @ result.commands[1])[1] < 0
+    assert (alloc @ result.commands[0, 0])[0] > 0 and (alloc @ result.commands[1, 0])[1] < 0
 
 
 def test_residual_learns_bias_only_while_dvl_valid(basis):

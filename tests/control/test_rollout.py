@@ -65,7 +65,7 @@ def test_oracle_planner_picks_the_oracles_best_and_reaches_the_goal(basis, open_
     costs = [np.abs(v_now + oracle.rollout(0, seq) - target).sum() + 0.001 * np.abs(seq).sum()
              + 0.005 * np.abs(seq[0]).sum() for seq in candidates]
     assert int(best[0]) == int(np.argmin(costs))
-    assert np.allclose(command[0], candidates[int(np.argmin(costs)), 0], atol=1e-6)
+    assert np.allclose(command[0], candidates[int(np.argmin(costs))], atol=1e-6)  # the whole sequence
     assert candidate_names()[int(best[0])].startswith(("goal_", "surge+"))  # goal is straight ahead
     env.close()
 
@@ -86,9 +86,11 @@ class LinearPredictor:
     def __init__(self):
         self.alloc = torch.as_tensor(allocation_matrix(), dtype=torch.float32)
         self.inputs: list[dict] = []
+        self.candidates: list[torch.Tensor] = []
 
     def __call__(self, inputs, candidates, dt):
         self.inputs.append({k: v.clone() for k, v in inputs.items()})
+        self.candidates.append(candidates.clone())
         dv = 0.02 * candidates[:, :, 0, :] @ self.alloc[:3].T
         return {"dv": dv[None], "sonar_profile": torch.zeros(1, *candidates.shape[:2], 32)}
 
@@ -104,7 +106,7 @@ class StateRecordingController(PlannerController):
         return out
 
 
-def test_hold_between_updates_and_observation_only_at_replans(basis, open_water_scenario):
+def test_chosen_sequence_runs_between_updates_and_observation_only_at_replans(basis, open_water_scenario):
     envs = []
 
     def make(scenarios, sensors):
@@ -118,8 +120,12 @@ def test_hold_between_updates_and_observation_only_at_replans(basis, open_water_
     assert steps == 160
     assert list(result.trajectory["replan_steps"]) == list(range(0, steps, REPLAN_EVERY))
     blocks = commands.reshape(-1, REPLAN_EVERY, 8)
-    assert np.array_equal(blocks, np.repeat(blocks[:, :1], REPLAN_EVERY, axis=1))
+    chosen = result.trajectory["chosen_candidate"]
     assert np.abs(np.diff(blocks[:, 0], axis=0)).sum() > 0  # it does replan
+    # Each 0.5 s block is exactly the chosen candidate's K = 5 commands (ramps and pulses too).
+    library = controller.predictor.candidates
+    for block, index, candidates in zip(blocks, chosen, library, strict=True):
+        assert np.allclose(block, candidates[0, index].numpy(), atol=1e-7)
     observed = envs[0].observed
     assert observed == [(t + 1) % REPLAN_EVERY == 0 and t + 1 < steps for t in range(steps)]
 
@@ -210,3 +216,45 @@ def test_a_model_trained_for_another_horizon_is_recorded_and_refused_by_the_plan
                        f"has horizon {HORIZON}")
     with pytest.raises(ValueError, match="trained with horizon 3, but the planner's candidate library has horizon 5"):
         RecedingHorizonPlanner(EnsemblePredictor([model]), basis)
+
+
+RAMPS = [i for i, name in enumerate(candidate_names()) if "_ramp_" in name]
+
+
+def ramp_lover(oracle_class):
+    """Exact simulator rollouts, except that every ramp's velocity change is overrated 1.6x: the
+    ranking error the AquaJEPA-robust planner made on east_corridor (issue 14)."""
+
+    class RampLover(oracle_class):
+        def __call__(self, inputs, candidates, dt):
+            out = super().__call__(inputs, candidates, dt)
+            out["dv"][:, :, RAMPS] *= 1.6
+            return out
+
+    return RampLover
+
+
+@pytest.mark.parametrize("execution", ["first", "sequence"])
+def test_a_model_that_overrates_ramps_traps_only_a_planner_that_runs_the_first_command(
+        basis, open_water_scenario, oracle_class, execution):
+    lover = ramp_lover(oracle_class)
+    holder = {"oracle": lover.__new__(lover)}
+    controller = StateRecordingController(holder["oracle"], basis, execution=execution)
+    (result,) = run_episodes(controller, [open_water_scenario], SENSORS,
+                             env_factory=oracle_factory(lover, holder))
+    chosen = result.trajectory["chosen_candidate"]
+    surge_residual = torch.stack(controller.residuals)[:, 0, 0]
+    if execution == "first":
+        # The ramp wins every replan, but only its first command (a fifth of its peak) runs: the
+        # vehicle crawls, and the residual absorbs the scored-vs-executed gap at its -0.20 m/s clip
+        # (lowering every prediction alike) instead of exposing the ranking error.
+        assert np.isin(chosen[:10], RAMPS).all()  # until the DVL-loss window at 5 s
+        assert surge_residual.min().item() <= -0.19
+        assert result.metrics["mean_error"] > 2.5
+    else:
+        # The ramp runs as scored, its overrated outcome shows at the next replan, and the
+        # planner moves on to constant commands; the residual stays small.
+        assert np.isin(chosen[1:20], RAMPS).mean() < 0.3
+        assert surge_residual.abs().max().item() < 0.05
+        assert result.metrics["mean_error"] < 2.0
+        assert result.metrics["success"] and result.metrics["final_error"] < 0.5

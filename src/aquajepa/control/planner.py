@@ -2,9 +2,15 @@
 
 The math is a set of pure batched functions (no environment, I/O or logging):
 :func:`desired_velocity`, :func:`predicted_final_velocity`, :func:`near_range_cost`,
-:func:`ensemble_std`, :func:`candidate_costs` and :func:`select_first_command`.
+:func:`ensemble_std`, :func:`candidate_costs` and :func:`select_sequence`.
 :class:`RecedingHorizonPlanner` strings them together with the per-environment state that a
 2 Hz loop needs (previous command, residual, velocity estimate) around a :class:`Predictor`.
+
+Execution (a deviation from the paper's text, docs/planner.md "What runs between replans"): the
+whole chosen K = 5 sequence runs over the 0.5 s to the next replan (K commands at 10 Hz span
+exactly one replan interval), so the sequence that was scored is the sequence that runs and the
+residual compares a prediction with the outcome of what was executed. ``execution="first"``
+keeps the paper's literal reading (the first command held for 0.5 s) for comparison.
 
 Cost of candidate ``u`` (B envs x C candidates, averaged over M ensemble members)::
 
@@ -145,11 +151,24 @@ def candidate_costs(final_velocity: torch.Tensor, sonar_profile: torch.Tensor, c
     return cost + weights.uncertainty * ensemble_std(final_velocity)
 
 
-def select_first_command(costs: torch.Tensor, candidates: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Argmin per environment: (B, C) costs, (B, C, K, 8) -> best index (B,), first command (B, 8)."""
+EXECUTIONS = ("sequence", "first")
+
+
+def select_sequence(costs: torch.Tensor, candidates: torch.Tensor,
+                    execution: str = "sequence") -> tuple[torch.Tensor, torch.Tensor]:
+    """Argmin per environment and the K commands to run until the next replan.
+
+    (B, C) costs, (B, C, K, 8) candidates -> best index (B,), commands (B, K, 8) in [-1, 1].
+    ``execution="sequence"`` returns the chosen candidate itself; ``"first"`` its first command
+    repeated K times (the paper's "first thruster vector is held").
+    """
+    if execution not in EXECUTIONS:
+        raise ValueError(f"execution must be one of {EXECUTIONS}, got {execution!r}")
     best = costs.argmin(dim=1)
-    rows = torch.arange(costs.shape[0])
-    return best, candidates[rows, best, 0, :]
+    chosen = candidates[torch.arange(costs.shape[0]), best]
+    if execution == "first":
+        chosen = chosen[:, :1].expand_as(chosen).clone()
+    return best, chosen
 
 
 @dataclass
@@ -178,7 +197,8 @@ class PlannerState:
 
 @dataclass
 class PlanResult:
-    """What one replan decided: commands (B, 8), best index (B,), costs (B, C), base velocity (B, 3)."""
+    """What one replan decided: the commands to run over the next K steps (B, K, 8), best index
+    (B,), costs (B, C), base velocity (B, 3) m/s and the residual used (B, 3) m/s."""
 
     commands: torch.Tensor
     best_index: torch.Tensor
@@ -191,7 +211,8 @@ class PlanResult:
 class RecedingHorizonPlanner:
     """The shared planner around a :class:`Predictor`, with its 2 Hz state for B environments.
 
-    ``use_residual=False`` disables the residual correction (e.g. for an oracle).
+    ``use_residual=False`` disables the residual correction (e.g. for an oracle). ``execution``:
+    see :func:`select_sequence`.
     """
 
     predictor: Predictor
@@ -202,6 +223,7 @@ class RecedingHorizonPlanner:
     use_residual: bool = True
     alpha: float = RESIDUAL_ALPHA
     residual_clip: float = RESIDUAL_CLIP
+    execution: str = "sequence"
     state: PlannerState | None = None
 
     def __post_init__(self) -> None:
@@ -209,6 +231,8 @@ class RecedingHorizonPlanner:
         if trained is not None and trained != self.horizon:
             raise ValueError(f"the predictor was trained with horizon {trained}, but the planner's candidate "
                              f"library has horizon {self.horizon}")
+        if self.execution not in EXECUTIONS:
+            raise ValueError(f"execution must be one of {EXECUTIONS}, got {self.execution!r}")
 
     def reset(self, batch: int) -> None:
         """Forget everything: B environments at rest."""
@@ -226,7 +250,8 @@ class RecedingHorizonPlanner:
             goal_body: (B, 3) goal displacement in the DVL body frame (m).
 
         Returns:
-            the :class:`PlanResult`; ``result.commands`` is to be held for ``REPLAN_EVERY`` steps.
+            the :class:`PlanResult`; ``result.commands[:, k]`` runs at step k after the replan,
+            k = 0 .. K-1 (K = ``REPLAN_EVERY``).
         """
         state = self.state
         if state is None:
@@ -245,10 +270,12 @@ class RecedingHorizonPlanner:
         final_velocity = predicted_final_velocity(base, dv, residual)
         costs = candidate_costs(final_velocity, profile, candidates, state.previous_command,
                                 desired_velocity(goal_body), self.weights)
-        best, commands = select_first_command(costs, candidates)
+        best, commands = select_sequence(costs, candidates, self.execution)
         rows = torch.arange(best.shape[0])
+        # The chosen candidate's prediction: with execution="sequence" it is the prediction of what
+        # runs, which the residual then compares with the DVL at the next replan.
         chosen_dv = dv[:, rows, best, :].mean(dim=0)
-        self.state = replace(state, previous_command=commands, residual=residual,
+        self.state = replace(state, previous_command=commands[:, -1], residual=residual,
                              velocity_estimate=base + chosen_dv + residual,
                              pending_model_velocity=base + chosen_dv, pending_from_valid=valid)
         return PlanResult(commands, best, costs, base, residual)

@@ -1,7 +1,8 @@
 """The closed-loop rollout: controllers driving lockstep simulator batches (SPEC section 7).
 
-A :class:`Controller` turns observations into thruster commands at every 2 Hz replan; the
-commands are held for ``REPLAN_EVERY`` steps in between. :func:`run_episodes` drives one
+A :class:`Controller` turns observations into thruster commands at every 2 Hz replan: the
+K = ``REPLAN_EVERY`` commands that run until the next one (the planner's chosen sequence, or one
+command held). :func:`run_episodes` drives one
 controller through a batch of scenarios in one :class:`~aquajepa.sim.BatchedUnderwaterEnv`, so
 model inference is batched across episodes, and returns each episode's metrics and trajectory.
 The two controllers of the benchmark are :class:`PlannerController` (the shared planner around a
@@ -106,8 +107,9 @@ class Controller(Protocol):
     them. ``reset(batch)`` forgets everything before a new batch of ``batch`` episodes.
     ``act(obs, goal_body, dvl_valid)`` gets the stacked observations (DVL already zeroed where
     invalid; camera and sonar absent only when ``needs_images`` is False), the goal displacement
-    in the body frame (N, 3) m and the DVL lock (N,) bool, and returns the commands (N, 8) in
-    [-1, 1] to hold until the next replan and the chosen candidate index (N,) (-1 if none).
+    in the body frame (N, 3) m and the DVL lock (N,) bool, and returns the commands in [-1, 1]
+    for the K = ``REPLAN_EVERY`` steps until the next replan, (N, K, 8) (or (N, 8), held for the
+    K steps), and the chosen candidate index (N,) (-1 if none).
     """
 
     @property
@@ -122,9 +124,10 @@ class Controller(Protocol):
 class PlannerController:
     """The shared planner driven by a predictor (one model, an ensemble or an oracle)."""
 
-    def __init__(self, predictor: Predictor, basis: PrimitiveBasis, use_residual: bool = True) -> None:
+    def __init__(self, predictor: Predictor, basis: PrimitiveBasis, use_residual: bool = True,
+                 execution: str = "sequence") -> None:
         self.predictor = predictor
-        self.planner = RecedingHorizonPlanner(predictor, basis, use_residual=use_residual)
+        self.planner = RecedingHorizonPlanner(predictor, basis, use_residual=use_residual, execution=execution)
 
     @property
     def needs_images(self) -> bool:
@@ -138,7 +141,7 @@ class PlannerController:
 
     def act(self, obs: dict[str, np.ndarray], goal_body: np.ndarray, dvl_valid: np.ndarray
             ) -> tuple[np.ndarray, np.ndarray]:
-        """(N, 8) commands and (N,) chosen candidate index from the observations at a replan.
+        """(N, K, 8) commands for the next K steps and (N,) chosen candidate index at a replan.
 
         ``obs`` may lack camera and sonar only when no member reads them (``needs_images``
         False); blank images of the model size are passed instead.
@@ -217,6 +220,21 @@ def load_checked_model(checkpoint: Path, method: str):
 
 
 # ------------------------------------------------------------------------------ the lockstep loop
+def executable_plan(commands: np.ndarray, n: int) -> np.ndarray:
+    """A controller's answer at a replan as the (N, REPLAN_EVERY, 8) commands of the next 0.5 s.
+
+    (N, 8) is held for the interval; (N, K, 8) must have K = REPLAN_EVERY (the planner's horizon
+    spans exactly one replan interval). ValueError otherwise.
+    """
+    commands = np.asarray(commands, dtype=np.float64)
+    if commands.shape == (n, ACTION_DIM):
+        return np.repeat(commands[:, None, :], REPLAN_EVERY, axis=1)
+    if commands.shape != (n, REPLAN_EVERY, ACTION_DIM):
+        raise ValueError(f"a controller must return ({n}, {ACTION_DIM}) or ({n}, {REPLAN_EVERY}, {ACTION_DIM}) "
+                         f"commands, got {commands.shape}")
+    return commands
+
+
 @dataclass
 class EpisodeResult:
     """Metrics and trajectory of one finished episode."""
@@ -231,8 +249,9 @@ def run_episodes(controller: Controller, scenarios: Sequence, sensors, on_step: 
                  skip_unused_images: bool = False) -> list[EpisodeResult]:
     """Drive ``controller`` through ``scenarios`` (equal durations) in one lockstep batch.
 
-    Replans every ``REPLAN_EVERY`` steps (2 Hz) on full observations and holds the command in
-    between, where camera and sonar are not rendered. With ``skip_unused_images`` (the study
+    Replans every ``REPLAN_EVERY`` steps (2 Hz) on full observations and runs the K commands the
+    controller returned (:func:`executable_plan`) until the next replan; camera and sonar are not
+    rendered in between. With ``skip_unused_images`` (the study
     runner), a controller whose ``needs_images`` is False (the state-only ensemble) never has them
     rendered after the reset (whose observation is the pairing witness); its episodes are
     unchanged, since no member reads them. ``wall_time`` is the batch's wall time divided by N.
@@ -264,16 +283,17 @@ def run_episodes(controller: Controller, scenarios: Sequence, sensors, on_step: 
         times = [np.asarray(info["time"], np.float64)]
         distance, collision, commands_log, replans, chosen = [], [], [], [], []
         done = np.zeros(n, dtype=bool)
-        commands = np.zeros((n, ACTION_DIM))
+        plan = np.zeros((n, REPLAN_EVERY, ACTION_DIM))
         for t in range(steps):
             if t % REPLAN_EVERY == 0:
                 valid = np.asarray(info["dvl_valid"], bool)
                 goal_body = goal_in_body(info["goal"], info["position"], info["quaternion"])
                 seen = {**obs, "proprio": zero_invalid_dvl(obs["proprio"], valid)}
-                commands, best = controller.act(seen, goal_body, valid)
-                commands = np.where(done[:, None], 0.0, commands)  # finished episodes idle
+                plan, best = controller.act(seen, goal_body, valid)
+                plan = np.where(done[:, None, None], 0.0, executable_plan(plan, n))  # finished episodes idle
                 replans.append(t)
                 chosen.append(best)
+            commands = plan[:, t % REPLAN_EVERY]
             observe = render_images and (t + 1) % REPLAN_EVERY == 0 and t + 1 < steps
             obs, _, terminated, truncated, info = env.step(commands, observe=observe)
             commands_log.append(commands.copy())
