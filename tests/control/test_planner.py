@@ -57,8 +57,9 @@ def test_cost_equals_hand_computation():
     best, commands = select_sequence(costs, candidates)
     assert best.tolist() == [0]
     assert torch.equal(commands, candidates[:, 0])  # the whole scored sequence runs
-    candidates[0, 0, 1:] = 0.3
-    _, held = select_sequence(costs, candidates, "first")  # the paper's literal reading
+    ramp = candidates.clone()
+    ramp[0, 0, 1:] = 0.3
+    _, held = select_sequence(costs, ramp, "first")  # the paper's literal reading
     assert torch.equal(held, torch.full((1, 5, 8), 0.1))
     with pytest.raises(ValueError, match="execution"):
         select_sequence(costs, candidates, "last")
