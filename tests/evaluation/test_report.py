@@ -9,6 +9,7 @@ import subprocess
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
@@ -85,13 +86,24 @@ def test_report_is_self_contained(report):
     assert "<script" not in page and "<link" not in page and "@import" not in page
 
 
-def test_one_replicate_per_cell_gives_point_intervals(report):
-    csv = (report.parent / "tables" / "paired_effects.csv").read_text().splitlines()
-    header = csv[0].split(",")
-    row = dict(zip(header, csv[1].split(","), strict=True))
-    assert float(row["delta_final_error_low"]) == pytest.approx(float(row["delta_final_error"]))
-    assert float(row["delta_final_error_high"]) == pytest.approx(float(row["delta_final_error"]))
-    assert "single replicate" in report.read_text()
+def test_one_replicate_per_cell_intervals_are_not_estimable_in_every_format(report):
+    tables_dir, page = report.parent / "tables", report.read_text()
+    interval_tables = ("paired_effects", "stratified_paired_effects", "seedwise_paired_effects")
+    zero_width = re.compile(r"\[([+-]\d+\.\d+), \1\]")  # [x, x]
+    for name in interval_tables:
+        data = pd.read_csv(tables_dir / f"{name}.csv")
+        assert data["delta_final_error"].notna().all()
+        for bound in ("delta_final_error_low", "delta_final_error_high", "delta_success_low", "delta_success_high"):
+            assert data[bound].isna().all(), (name, bound)
+        assert not data["estimable"].any()
+        markdown = (tables_dir / f"{name}.md").read_text()
+        latex = (tables_dir / f"{name}.tex").read_text()
+        assert "[n/e]" in markdown and "[n/e]" in latex, name
+        assert not zero_width.search(markdown) and not zero_width.search(latex.replace("$", "")), name
+    html_text = re.sub(r"<[^>]+>", " ", page)
+    assert "[n/e]" in html_text and not zero_width.search(html_text)
+    assert page.count("n/e = not estimable") == 1  # explained once, for both studies
+    assert "not estimable (n/e)" in page  # the agreement check does not call a missing interval a verdict
 
 
 @pytest.mark.skipif(shutil.which("chromium") is None, reason="Debian chromium is not installed")

@@ -108,6 +108,86 @@ def test_interval_covers_known_effect_and_zero_effect_at_nominal_rate():
     assert abs(zero_under_null - coverage_effect) <= 0.04
 
 
+def _design_units():
+    """Cell codes (120,) of the benchmark's factorial design and, per scenario, the index of its
+    world: scenarios that share a seed, current heading and start pose share a world."""
+    from aquajepa.sim import factorial_scenarios, scenario_cell
+
+    scenarios = factorial_scenarios(5)
+    cells = np.unique([scenario_cell(s) for s in scenarios], return_inverse=True)[1]
+    keys = [(s.seed, s.current_heading, s.initial_pose) for s in scenarios]
+    worlds = np.unique([str(k) for k in keys], return_inverse=True)[1]
+    return cells, worlds
+
+
+def _design_coverage(values_of_study, truth, cells, n_studies, n_draws=400, chunk=50, random=0,
+                     hierarchical=False):
+    """Fraction of nominal 95 % intervals covering ``truth`` over ``n_studies`` synthetic studies.
+
+    ``values_of_study(rng, n)`` draws n studies' paired values, (n, N) or (n, S, N); studies are
+    bootstrapped ``chunk`` at a time (one chunk shares its draws, which keeps this fast)."""
+    rng = np.random.default_rng(random)
+    covered = 0
+    for start in range(0, n_studies, chunk):
+        values = values_of_study(rng, min(chunk, n_studies - start))
+        boot = stats.hierarchical_bootstrap if hierarchical else stats.stratified_bootstrap
+        low, high = np.moveaxis(stats.percentile_interval(boot(values, cells, n_draws, rng)), -1, 0)
+        covered += int(((low <= truth) & (truth <= high)).sum())
+    return covered / n_studies
+
+
+def test_cell_stratified_interval_covers_on_the_benchmark_design():
+    # Paired effect = fixed cell effect + a random effect of the world the episode ran in (how much
+    # that map, current and start favour base) + episode noise. The bootstrap resamples the
+    # replicates within each cell, which is right only if no world spans several cells: the
+    # factorial design now draws every scenario's world independently.
+    cells, worlds = _design_units()
+    assert worlds.max() + 1 == 120  # 120 independent worlds (the old design had 15)
+    cell_effect = np.random.default_rng(7).uniform(-0.4, -0.1, 24)
+    truth = cell_effect.mean()
+
+    def studies(rng, n):
+        world_effect = rng.normal(0.0, 0.3, (n, worlds.max() + 1))
+        return cell_effect[cells] + world_effect[:, worlds] + rng.normal(0.0, 0.1, (n, 120))
+
+    coverage = _design_coverage(studies, truth, cells, n_studies=1000)
+    # Expected 0.92, not 0.95: resampling 5 replicates shrinks the variance by 4/5 (module docstring).
+    assert 0.90 <= coverage <= 0.98
+
+
+def test_hierarchical_interval_covers_seeds_crossed_with_scenarios():
+    # Seed-wise study: 3 training seeds run the same 120 scenarios. A scenario's effect on the paired
+    # difference is shared by all seeds (crossed, not nested), so the replicates must be resampled
+    # once per draw for all seed slots; per-slot resampling covered only about 0.75 here.
+    cells, _ = _design_units()
+    cell_effect = np.random.default_rng(8).uniform(-0.3, -0.1, 24)
+    truth = cell_effect.mean()
+
+    def studies(rng, n):
+        scenario_effect = rng.normal(0.0, 0.2, (n, 1, 120))
+        seed_effect = rng.normal(0.0, 0.02, (n, 3, 1))
+        return cell_effect[cells] + scenario_effect + seed_effect + rng.normal(0.0, 0.1, (n, 3, 120))
+
+    coverage = _design_coverage(studies, truth, cells, n_studies=600, hierarchical=True, random=1)
+    assert 0.88 <= coverage <= 0.98
+
+
+def test_intervals_need_two_episodes_per_cell():
+    one = _records(replicates=1)
+    effects = stats.paired_effects(one, BASE, ["state_only"], n_draws=200)
+    assert effects["ci_low"].isna().all() and effects["ci_high"].isna().all()
+    assert not effects["estimable"].any()
+    assert effects["estimate"].notna().all()
+    summary = stats.stratified_summary(one, BASE, ["state_only"], n_draws=50)
+    comparator = summary[summary["method"] == "state_only"]
+    assert comparator["delta_final_error_low"].isna().all() and not comparator["estimable"].any()
+    means = stats.level_means(one, [BASE, "state_only"], n_draws=50)
+    assert means["ci_low"].isna().all() and not means["estimable"].any()
+    two = stats.paired_effects(_records(replicates=2), BASE, ["state_only"], n_draws=200)
+    assert two["estimable"].all() and (two["ci_low"] < two["ci_high"]).all()
+    assert stats.interval_estimable(["a", "a", "b", "b"]) and not stats.interval_estimable(["a", "a", "b"])
+
+
 def test_hierarchical_with_one_seed_is_bitwise_the_stratified_bootstrap():
     values = np.random.default_rng(5).normal(size=(2, 120))
     cells = np.repeat(np.arange(24), 5)

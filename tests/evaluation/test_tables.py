@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -146,3 +147,9 @@ def test_stratified_effects_table_lists_every_level_and_comparator(ensemble):
     assert shown.iloc[0]["Δ final error [95% CI]"] == tables.fmt_interval(
         row["delta_final_error"], row["delta_final_error_low"], row["delta_final_error_high"])
     assert BASE not in set(table.data["method"])
+
+
+def test_interval_without_bounds_prints_not_estimable():
+    assert tables.fmt_interval(1.046, np.nan, np.nan) == "+1.046 [n/e]"
+    assert tables.fmt_interval(-0.189, -0.239, -0.140) == "-0.189 [-0.239, -0.140]"
+    assert tables.latex_escape(tables.fmt_interval(1.046, np.nan, np.nan)) == "$+1.046$ [n/e]"

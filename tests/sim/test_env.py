@@ -88,9 +88,43 @@ def test_factorial_design_has_120_stable_paired_scenarios():
     assert all(s.current_speed == 0.08 and s.thruster_efficiency == (1.0,) * 8 for s in nominal)
     assert all(s.duration == 55.0 and s.dvl_loss_windows == ((10.0, 15.0), (25.0, 30.0), (40.0, 45.0))
                for s in scenarios)
-    # A replicate shares its world (jitter, heading, lighting) across Jerlov levels and regimes.
+
+
+def test_every_factorial_scenario_is_its_own_world_with_a_collision_free_offset_start():
+    scenarios = factorial_scenarios(5)
+    # Seeded from the whole id: 120 distinct seeds, current headings, lightings and start poses
+    # (the old design, seeded by layout and replicate only, held 15 of each).
+    assert len({s.seed for s in scenarios}) == 120
+    assert len({round(s.current_heading, 9) for s in scenarios}) == 120
+    assert len({s.resolved_lighting for s in scenarios}) == 120
+    assert len({s.initial_pose for s in scenarios}) == 120
+    shifted = [s.thruster_efficiency[:4] for s in scenarios if "/shifted/" in s.scenario_id]
+    assert len(set(shifted)) == 60
+    # Obstacle jitter differs between the cells of one layout and replicate.
     rep0 = [s for s in scenarios if s.layout == "open_arc" and s.scenario_id.endswith("/r0")]
-    assert len({(s.seed, s.current_heading) for s in rep0}) == 1
+    assert len({sim.build_layout(s.layout, s.seed).obstacles for s in rep0}) == 8
+    for s in scenarios:
+        nominal = sim.build_layout(s.layout, s.seed)
+        x, y, z, yaw = s.initial_pose
+        route = math.atan2(nominal.goal[1] - nominal.start[1], nominal.goal[0] - nominal.start[0])
+        along = (x - nominal.start[0]) * math.cos(route) + (y - nominal.start[1]) * math.sin(route)
+        across = -(x - nominal.start[0]) * math.sin(route) + (y - nominal.start[1]) * math.cos(route)
+        assert abs(along) <= sim.scenarios.START_OFFSET_ALONG + 1e-12
+        assert abs(across) <= sim.scenarios.START_OFFSET_ACROSS + 1e-12
+        assert abs(yaw - nominal.start[3]) <= sim.scenarios.START_YAW_OFFSET + 1e-12
+        assert z == nominal.start[2]
+    # Replicates of one cell start from different poses; the start is collision-free and the
+    # goal distance stays near the layout's.
+    for cell in {sim.scenario_cell(s) for s in scenarios}:
+        poses = [s.initial_pose for s in scenarios if sim.scenario_cell(s) == cell]
+        assert len(set(poses)) == 5, cell
+    tiny = SensorConfig(image_height=8, image_width=8, sonar_beams=8, sonar_bins=8, sonar_elevation_rays=4)
+    for s in scenarios:
+        env = UnderwaterEnv(s, tiny)
+        _, info = env.reset(observe=False)
+        assert np.allclose(info["position"], s.initial_pose[:3])
+        assert info["min_clearance"] > 1.5, s.scenario_id
+        assert 10.4 <= info["distance_to_goal"] <= 12.6, s.scenario_id
 
 
 def test_goals_reachable_and_obstacles_near_the_path():

@@ -99,6 +99,7 @@ class _Context:
     n_draws: int
     seed: int
     inputs: list[dict] = field(default_factory=list)
+    not_estimable: bool = False  # some study has a cell with < 2 episodes (explained once on the page)
 
     def table(self, table: tables.Table, paper: PaperTable | None = None, note: str = "") -> str:
         """Write the table's files; return its HTML block (with the paper's table beside it)."""
@@ -269,6 +270,8 @@ def _load_records(ctx: _Context, relative: Path, study: str) -> pd.DataFrame | N
 
 
 def _verdict(low: float, high: float, lower_is_better: bool) -> str:
+    if np.isnan(low) or np.isnan(high):
+        return f"not estimable ({tables.NOT_ESTIMABLE})"
     if low <= 0.0 <= high:
         return "unresolved (CI includes 0)"
     favours_base = high < 0 if lower_is_better else low > 0
@@ -295,15 +298,20 @@ def _agreement_html(effects: pd.DataFrame, published: dict[str, dict[str, tuple]
             + _frame_html(pd.DataFrame(rows)) + "</div>")
 
 
-def _design_note(records: pd.DataFrame) -> str:
-    """A warning block when the design is too small for the within-cell resampling to vary."""
-    per_cell = records[records["method"] == records["method"].iloc[0]].groupby(["seed", "cell"]).size()
-    if per_cell.min() > 1:
-        return ""
-    return ('<p class="missing">At least one cell holds a single replicate: the within-cell resampling has '
-            "nothing to vary there, so cell-stratified intervals shrink towards (with one replicate everywhere: "
-            "collapse to) the point estimate. Use two or more replicates per cell for inference; the paper "
-            "uses 5.</p>")
+def _note_design(ctx: _Context, records: pd.DataFrame) -> None:
+    """Remember whether a study has a cell with fewer than two episodes: its intervals print as n/e
+    and the page explains that once (:func:`_not_estimable_note`)."""
+    first = records[records["method"] == records["method"].iloc[0]]
+    if any(not stats.interval_estimable(group["cell"]) for _, group in first.groupby("seed")):
+        ctx.not_estimable = True
+
+
+def _not_estimable_note() -> str:
+    return (f'<p class="missing">{tables.NOT_ESTIMABLE} = not estimable. At least one factor cell holds fewer '
+            f"than {stats.MIN_EPISODES_PER_CELL} replicates: resampling within such a cell has nothing to vary, "
+            "so a bootstrap interval would collapse to the point estimate and claim a precision the design does "
+            f"not have. Those intervals are left out ({tables.NOT_ESTIMABLE} in the tables, NaN in the CSV files). "
+            "Use two or more replicates per cell for inference; the paper uses 5.</p>")
 
 
 def _comparators(records: pd.DataFrame, order: tuple[str, ...]) -> list[str]:
@@ -316,7 +324,7 @@ def _closed_loop_section(ctx: _Context, records: pd.DataFrame | None) -> Section
     if records is None:
         section.missing = f"{ENSEMBLE_PATH} not found: no closed-loop table, paired effects or figures."
         return section
-    section.blocks.append(_design_note(records))
+    _note_design(ctx, records)
     section.blocks.append(ctx.table(tables.closed_loop_table(records), PAPER_FIGURES["closed_loop"]))
     methods = set(records["method"])
     if stats.BASE_METHOD not in methods:
@@ -362,7 +370,7 @@ def _seedwise_section(ctx: _Context, records: pd.DataFrame | None) -> Section:
     if records is None:
         section.missing = f"{SEEDWISE_PATH} not found: no seed-wise family table or hierarchical effects."
         return section
-    section.blocks.append(_design_note(records))
+    _note_design(ctx, records)
     section.blocks.append(ctx.table(tables.seedwise_family_table(records), PAPER_FIGURES["seedwise_family"]))
     if stats.BASE_METHOD not in set(records["method"]):
         section.blocks.append(f'<p class="missing">No {stats.BASE_METHOD} episodes: no paired effects.</p>')
@@ -505,7 +513,7 @@ def _page(ctx: _Context, sections: list[Section]) -> str:
             f"{html.escape(ctx.run_dir.name)}</title><style>{_CSS}</style></head><body>"
             f"<h1>AquaJEPA reproduction report</h1><p>Run directory <code>{html.escape(str(ctx.run_dir))}</code>, "
             f"generated {generated}. Published numbers: {html.escape(PAPER_CITATION)}.</p>"
-            f"<p>{html.escape(method)}</p><h3>Inputs</h3>{_frame_html(inputs)}{_frame_html(versions)}"
+            f"<p>{html.escape(method)}</p>{_not_estimable_note() if ctx.not_estimable else ''}<h3>Inputs</h3>{_frame_html(inputs)}{_frame_html(versions)}"
             f"<h3>Contents</h3><ul>{toc}</ul>{''.join(body)}</body></html>")
 
 

@@ -5,6 +5,22 @@ scenario (pose, current, lighting, map, dynamics), so their per-episode outcomes
 (base minus comparator) and only those differences are resampled; frames and control steps are
 never resampled.
 
+The design's independent units (``sim.factorial_scenarios``): every scenario is its own world,
+seeded from its whole id, so the 24 cells share nothing and the replicates of a cell are
+independent draws: the cell-stratified bootstrap resamples them within each cell. In the
+seed-wise study the training seeds are crossed with the scenarios (every seed runs the same
+120), so a scenario's world weighs on every seed's outcome alike: the hierarchical bootstrap
+resamples seeds and, once per draw for all seed slots together, the replicates within each cell
+(a two-way "pigeonhole" bootstrap). Resampling replicates independently for each slot, as if
+scenarios were nested in seeds, would average the scenario variance over the slots and make
+the interval too narrow (coverage 0.75 instead of 0.93 in the crossed simulation of
+``tests/evaluation/test_stats.py``).
+
+An interval needs at least two episodes in every cell (``MIN_EPISODES_PER_CELL``): with one,
+the within-cell resampling has nothing to vary and the percentile interval collapses to the
+point estimate. Such intervals are returned as NaN with ``estimable`` False, and printed as
+not estimable (``n/e``), never as a zero-width ``[x, x]``.
+
 Two layers:
 
 * numpy core (pure, seeded, vectorized): :func:`cell_weights`, :func:`stratified_mean`,
@@ -21,11 +37,11 @@ Random-number consumption (documented because tests rely on it). For ``n_draws``
 Column ``j`` of that array belongs to the ``j``-th episode position in cell-sorted order (cells
 sorted by label, episodes within a cell in input order); its uniform ``u`` picks replicate
 ``floor(u * n_c)`` of that cell, where ``n_c`` is the cell's size. :func:`hierarchical_bootstrap`
-over ``S`` seeds first calls ``rng.random((n_draws, S, N))`` (slot ``s`` resamples replicates
-exactly as above) and only then ``rng.integers(0, S, (n_draws, S))`` to choose which training
-seed fills each slot. With one seed the seed choice is always 0 and the replicate uniforms are
-the same numbers the stratified bootstrap draws, so the two give bitwise-identical replicates for
-the same generator seed.
+over ``S`` seeds first calls ``rng.random((n_draws, N))`` (the replicates of a draw, exactly as
+above, shared by all its seed slots) and only then ``rng.integers(0, S, (n_draws, S))`` to
+choose which training seed fills each slot. With one seed the seed choice is always 0 and the
+replicate uniforms are the same numbers the stratified bootstrap draws, so the two give
+bitwise-identical replicates for the same generator seed.
 
 The statistic of a draw is the equal-weight mean over cells of the within-cell mean (for the
 hierarchical bootstrap: averaged over the ``S`` seed slots). For a balanced design this equals
@@ -55,6 +71,7 @@ REQUIRED_RECORD_COLUMNS = (
 )
 OPTIONAL_RECORD_COLUMNS = ("study", "replicate", "mean_error", "command_tv", "wall_time")
 OUTCOMES = ("final_error", "success")
+MIN_EPISODES_PER_CELL = 2  # fewer in any cell: the within-cell resampling cannot vary (not estimable)
 
 RandomSource = int | np.random.Generator
 
@@ -142,6 +159,12 @@ def _replicate_positions(uniforms: np.ndarray, layout: CellLayout) -> np.ndarray
     return layout.order[layout.position_start + local]
 
 
+def interval_estimable(cells: Sequence | np.ndarray) -> bool:
+    """Whether a cell-stratified interval means anything: every cell holds at least
+    ``MIN_EPISODES_PER_CELL`` episodes (one episode leaves nothing to resample)."""
+    return bool(cell_layout(cells).sizes.min() >= MIN_EPISODES_PER_CELL)
+
+
 def _check_draws(n_draws: int) -> None:
     if int(n_draws) != n_draws or n_draws < 1:
         raise ValueError(f"n_draws must be a positive integer, got {n_draws!r}")
@@ -169,7 +192,7 @@ def stratified_bootstrap(values: np.ndarray, cells: Sequence | np.ndarray, n_dra
 
 def _resampled_statistic(values: np.ndarray, layout: CellLayout, uniforms: np.ndarray,
                          seed_slots: np.ndarray) -> np.ndarray:
-    """values (..., S, N); uniforms (D, S, N); seed_slots (D, S) -> (..., D) draw statistics."""
+    """values (..., S, N); uniforms (D, S or 1, N); seed_slots (D, S) -> (..., D) draw statistics."""
     n_episodes = values.shape[-1]
     # Flat positions into a row-major (S, N) block: one cheap 1-D gather per outcome row.
     positions = seed_slots[:, :, None] * n_episodes + _replicate_positions(uniforms, layout)
@@ -185,11 +208,12 @@ def hierarchical_bootstrap(values: np.ndarray, cells: Sequence | np.ndarray, n_d
     """Seed-wise hierarchical paired bootstrap.
 
     ``values`` (..., S, N): paired values for S training seeds over the same N scenarios (the same
-    cell labels ``cells`` (N,) for every seed). Each draw resamples S seeds with replacement, then,
-    independently for every chosen seed slot, the replicates within each cell as in
-    :func:`stratified_bootstrap`; the statistic is the mean over slots of the equal-weight cell
-    mean. Returns (..., n_draws). With S = 1 the result equals :func:`stratified_bootstrap`
-    bitwise for the same ``random`` (module docstring).
+    cell labels ``cells`` (N,) for every seed: seeds and scenarios are crossed). Each draw
+    resamples the replicates within each cell as in :func:`stratified_bootstrap`, once for all
+    seed slots (a scenario is one unit whichever seed ran it), and S seeds with replacement; the
+    statistic is the mean over slots of the equal-weight cell mean. Returns (..., n_draws). With
+    S = 1 the result equals :func:`stratified_bootstrap` bitwise for the same ``random`` (module
+    docstring).
     """
     layout = cell_layout(cells)
     values = _check_values(values, layout.order.size)
@@ -198,7 +222,8 @@ def hierarchical_bootstrap(values: np.ndarray, cells: Sequence | np.ndarray, n_d
     _check_draws(n_draws)
     n_seeds = values.shape[-2]
     rng = _rng(random)
-    uniforms = rng.random((n_draws, n_seeds, layout.order.size))
+    # (D, 1, N): one replicate draw per bootstrap draw, broadcast over the seed slots.
+    uniforms = rng.random((n_draws, 1, layout.order.size))
     seed_slots = rng.integers(0, n_seeds, size=(n_draws, n_seeds))
     return _resampled_statistic(values, layout, uniforms, seed_slots)
 
@@ -381,8 +406,10 @@ def paired_effects(records: pd.DataFrame, base: str, comparators: Sequence[str],
     than one training seed, the cell-stratified one otherwise. Every (comparator, outcome) uses
     the same draws (``random`` seeds one generator per outcome). Columns: comparator, outcome,
     n_episodes, n_seeds, base_mean, comparator_mean, estimate (stratified mean of differences;
-    m for final_error, proportion for success), ci_low, ci_high, wins, ties, losses (lower final
-    error / higher success is a win), bootstrap ("stratified" or "hierarchical"), n_draws.
+    m for final_error, proportion for success), ci_low, ci_high (NaN when not ``estimable``),
+    estimable (every cell holds >= ``MIN_EPISODES_PER_CELL`` scenarios), wins, ties, losses
+    (lower final error / higher success is a win), bootstrap ("stratified" or "hierarchical"),
+    n_draws.
     """
     rows = []
     for outcome in outcomes:
@@ -396,7 +423,8 @@ def paired_effects(records: pd.DataFrame, base: str, comparators: Sequence[str],
                 raise ValueError(f"the cell-stratified bootstrap needs one seed, records hold "
                                  f"{paired.seeds.tolist()}; use hierarchical=True")
             replicates = stratified_bootstrap(diffs[:, 0], paired.cells, n_draws, random)
-        intervals = percentile_interval(replicates, level)
+        intervals = _estimable_interval(replicates, paired.cells, level)
+        estimable = interval_estimable(paired.cells)
         weights = cell_weights(paired.cells)
         lower_is_better = outcome != "success"
         for m, name in enumerate(paired.comparator_names):
@@ -408,10 +436,17 @@ def paired_effects(records: pd.DataFrame, base: str, comparators: Sequence[str],
                 "comparator_mean": float((paired.comparators[m] @ weights).mean()),
                 "estimate": float((diffs[m] @ weights).mean()),
                 "ci_low": float(intervals[m, 0]), "ci_high": float(intervals[m, 1]),
-                "wins": wins, "ties": ties, "losses": losses,
+                "estimable": estimable, "wins": wins, "ties": ties, "losses": losses,
                 "bootstrap": "hierarchical" if use_hierarchical else "stratified", "n_draws": n_draws,
             })
     return pd.DataFrame(rows)
+
+
+def _estimable_interval(replicates: np.ndarray, cells: np.ndarray, level: float) -> np.ndarray:
+    """:func:`percentile_interval` of (..., n_draws), or NaN bounds when the design has a cell with
+    fewer than ``MIN_EPISODES_PER_CELL`` episodes (see :func:`interval_estimable`)."""
+    intervals = percentile_interval(replicates, level)
+    return intervals if interval_estimable(cells) else np.full_like(intervals, np.nan)
 
 
 def per_seed_estimates(records: pd.DataFrame, base: str, comparators: Sequence[str],
@@ -464,7 +499,8 @@ def stratified_summary(records: pd.DataFrame, base: str, comparators: Sequence[s
     One row per (factor, level, method). Columns: factor, level, method, n_episodes, successes,
     success_rate, final_error_mean, and for comparators delta_final_error, delta_final_error_low,
     delta_final_error_high, wins, ties, losses, delta_success, delta_success_low,
-    delta_success_high (bootstrap over the level's cells only). Base rows carry NaN deltas.
+    delta_success_high (bootstrap over the level's cells only; bounds NaN when not estimable),
+    estimable (comparators: whether those intervals exist). Base rows carry NaN deltas.
     """
     rows = []
     methods = [base, *comparators]
@@ -488,7 +524,7 @@ def stratified_summary(records: pd.DataFrame, base: str, comparators: Sequence[s
                         continue
                     effect = match.iloc[0]
                     row.update({key: effect["estimate"], f"{key}_low": effect["ci_low"],
-                                f"{key}_high": effect["ci_high"]})
+                                f"{key}_high": effect["ci_high"], "estimable": bool(effect["estimable"])})
                     if outcome == "final_error":
                         row.update(wins=int(effect["wins"]), ties=int(effect["ties"]),
                                    losses=int(effect["losses"]))
@@ -504,7 +540,8 @@ def level_means(records: pd.DataFrame, methods: Sequence[str], factor: str = "je
     Within each level the cells of that level are resampled (stratified bootstrap of the
     method's own values); all methods share the draws, so intervals are paired across methods.
     Methods must be paired (same episodes), else ``ValueError``. With several seeds the
-    hierarchical bootstrap is used. Columns: method, level, mean, ci_low, ci_high, n_episodes.
+    hierarchical bootstrap is used. Columns: method, level, mean, ci_low, ci_high (NaN when not
+    estimable), estimable, n_episodes.
     """
     rows = []
     methods = list(methods)
@@ -516,10 +553,11 @@ def level_means(records: pd.DataFrame, methods: Sequence[str], factor: str = "je
             replicates = hierarchical_bootstrap(stacked, paired.cells, n_draws, random)
         else:
             replicates = stratified_bootstrap(stacked[:, 0], paired.cells, n_draws, random)
-        intervals = percentile_interval(replicates, level)
+        intervals = _estimable_interval(replicates, paired.cells, level)
+        estimable = interval_estimable(paired.cells)
         means = (stacked @ cell_weights(paired.cells)).mean(-1)
         for m, method in enumerate(methods):
             rows.append({"method": method, "level": value, "mean": float(means[m]),
                          "ci_low": float(intervals[m, 0]), "ci_high": float(intervals[m, 1]),
-                         "n_episodes": int(stacked[m].size)})
+                         "estimable": estimable, "n_episodes": int(stacked[m].size)})
     return pd.DataFrame(rows)

@@ -33,6 +33,7 @@ from aquajepa.evaluation.stats import (
 )
 
 MISSING = "—"
+NOT_ESTIMABLE = "n/e"  # an interval from fewer than two episodes per cell (stats.MIN_EPISODES_PER_CELL)
 
 METHOD_LABELS = {
     "reactive": "Reactive",
@@ -112,7 +113,11 @@ def fmt(value: float, decimals: int = 3, signed: bool = False) -> str:
 
 
 def fmt_interval(estimate: float, low: float, high: float, decimals: int = 3) -> str:
-    """``-0.189 [-0.239, -0.140]``, signed like the paper's paired-effect columns."""
+    """``-0.189 [-0.239, -0.140]``, signed like the paper's paired-effect columns; NaN bounds (an
+    interval that is not estimable, see ``stats.interval_estimable``) print as ``+1.046 [n/e]``,
+    never as a zero-width interval."""
+    if any(v is None or math.isnan(float(v)) for v in (low, high)):
+        return f"{fmt(estimate, decimals, True)} [{NOT_ESTIMABLE}]"
     return (f"{fmt(estimate, decimals, True)} [{fmt(low, decimals, True)}, "
             f"{fmt(high, decimals, True)}]")
 
@@ -232,7 +237,8 @@ def paired_effects_table(effects: pd.DataFrame, name: str = "paired_effects",
                      "delta_final_error_high": fe["ci_high"], "wins": int(fe["wins"]),
                      "ties": int(fe["ties"]), "losses": int(fe["losses"]),
                      "delta_success": su["estimate"], "delta_success_low": su["ci_low"],
-                     "delta_success_high": su["ci_high"], "bootstrap": fe["bootstrap"],
+                     "delta_success_high": su["ci_high"], "estimable": bool(fe.get("estimable", not math.isnan(fe["ci_low"]))),
+                     "bootstrap": fe["bootstrap"],
                      "n_draws": int(fe["n_draws"])})
         display_rows.append({
             "Comparator": method_label(comparator),

@@ -9,7 +9,7 @@ from dataclasses import asdict, dataclass, field, replace
 import numpy as np
 
 from aquajepa.facts import JERLOV_LEVELS, REGIMES
-from aquajepa.sim.scene import EVALUATION_LAYOUTS, TRAINING_LAYOUTS, check_layout_name
+from aquajepa.sim.scene import EVALUATION_LAYOUTS, TRAINING_LAYOUTS, build_layout, check_layout_name
 from aquajepa.sim.water import check_jerlov
 
 NOMINAL_CURRENT = 0.08  # m/s
@@ -18,6 +18,15 @@ SHIFTED_EFFICIENCY = (0.82, 0.88)  # horizontal thrusters, uniform per thruster
 EVALUATION_DURATION = 55.0  # s
 DVL_LOSS_WINDOWS: tuple[tuple[float, float], ...] = ((10.0, 15.0), (25.0, 30.0), (40.0, 45.0))
 TRAINING_MAX_CURRENT = 0.12  # m/s: keeps the 0.18 m/s shift out of training data
+# Start-pose offset of a factorial scenario, relative to its layout's nominal start and drawn
+# uniformly per scenario: along / across the straight start-goal route (m) and yaw (rad, from
+# the layout's start heading, which faces the goal). Small enough that the hull starts >= 1.5 m
+# clear of every obstacle (1.87 m at worst over the 120) and the goal 10.5-12.5 m away (the
+# layouts' 11-12 m +-0.5 m); large enough that replicates meet the obstacles at different lateral
+# offsets and headings.
+START_OFFSET_ALONG = 0.5  # m
+START_OFFSET_ACROSS = 0.5  # m
+START_YAW_OFFSET = math.pi / 6  # rad
 
 
 @dataclass(frozen=True)
@@ -143,9 +152,13 @@ def factorial_scenarios(replicates: int = 5, duration: float = EVALUATION_DURATI
                         dvl_loss_windows: tuple[tuple[float, float], ...] = DVL_LOSS_WINDOWS) -> list[Scenario]:
     """The paper's closed-loop design: 3 layouts x 4 Jerlov x 2 regimes x ``replicates``.
 
-    Ids are ``layout/j0.10/regime/r<k>`` and stable. A replicate fixes the obstacle jitter,
-    initial pose offset, current heading and lighting; they are shared by both regimes and all
-    Jerlov levels of that (layout, replicate), so cells differ only in their factors.
+    Ids are ``layout/j0.10/regime/r<k>`` and stable. Every scenario is an independent draw: its
+    seed comes from its whole id (layout, Jerlov, regime, replicate) and fixes the obstacle
+    jitter, the lighting, the sensor-noise streams, the current heading, the shifted thruster
+    efficiencies and a start-pose offset (``START_OFFSET_*``, set as ``initial_pose``). So the
+    120 scenarios hold 120 distinct worlds, the cells share none, and the paper's bootstrap over
+    the replicates within each cell resamples independent units (docs/simulator.md, "Scenarios").
+    Pairing across controllers is structural: a scenario fully defines its world.
     """
     if replicates < 1:
         raise ValueError(f"replicates: must be >= 1, got {replicates}")
@@ -154,7 +167,8 @@ def factorial_scenarios(replicates: int = 5, duration: float = EVALUATION_DURATI
         for jerlov in JERLOV_LEVELS:
             for regime in REGIMES:
                 for rep in range(replicates):
-                    seed = _stable_seed(f"{layout}/r{rep}")
+                    scenario_id = f"{layout}/j{jerlov:.2f}/{regime}/r{rep}"
+                    seed = _stable_seed(scenario_id)
                     rng = np.random.default_rng([seed, 3])
                     heading = float(rng.uniform(-math.pi, math.pi))
                     efficiencies = rng.uniform(*SHIFTED_EFFICIENCY, size=4)
@@ -164,10 +178,24 @@ def factorial_scenarios(replicates: int = 5, duration: float = EVALUATION_DURATI
                         current, eff = NOMINAL_CURRENT, (1.0,) * 8
                     scenarios.append(Scenario(
                         layout=layout, jerlov=jerlov, current_speed=current, current_heading=heading,
-                        thruster_efficiency=eff, seed=seed, duration=duration,
-                        dvl_loss_windows=dvl_loss_windows,
-                        scenario_id=f"{layout}/j{jerlov:.2f}/{regime}/r{rep}"))
+                        thruster_efficiency=eff, initial_pose=offset_start_pose(layout, seed), seed=seed,
+                        duration=duration, dvl_loss_windows=dvl_loss_windows, scenario_id=scenario_id))
     return scenarios
+
+
+def offset_start_pose(layout: str, seed: int) -> tuple[float, float, float, float]:
+    """The start pose (x, y, z m, yaw rad) of a factorial scenario: its layout's start moved by
+    U(+-START_OFFSET_ALONG) along and U(+-START_OFFSET_ACROSS) across the start-goal route and
+    turned by U(+-START_YAW_OFFSET), drawn from ``seed`` (its own stream: other draws unchanged)."""
+    nominal = build_layout(layout, seed)
+    x, y, z, yaw = nominal.start
+    route = math.atan2(nominal.goal[1] - y, nominal.goal[0] - x)
+    rng = np.random.default_rng([int(seed), 4])
+    along = float(rng.uniform(-START_OFFSET_ALONG, START_OFFSET_ALONG))
+    across = float(rng.uniform(-START_OFFSET_ACROSS, START_OFFSET_ACROSS))
+    turn = float(rng.uniform(-START_YAW_OFFSET, START_YAW_OFFSET))
+    return (x + along * math.cos(route) - across * math.sin(route),
+            y + along * math.sin(route) + across * math.cos(route), z, yaw + turn)
 
 
 def sample_training_scenario(seed: int, duration: float = 30.0) -> Scenario:
