@@ -1,4 +1,4 @@
-"""Shared fixtures of the control tests: the oracle predictor and small open-water scenarios."""
+"""Shared fixtures of the control tests: the oracle predictor (open water) and small open-water scenarios."""
 
 from __future__ import annotations
 
@@ -6,50 +6,17 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-import torch
 
+from aquajepa.benchmark.diagnostics import OraclePredictor
 from aquajepa.sim import factorial_scenarios
-from aquajepa.sim.vehicle import thrust_wrench
 
 
-class OraclePredictor:
-    """Exact simulator rollouts: copies each environment's MuJoCo state and integrates every candidate.
+class OpenWaterOracle(OraclePredictor):
+    """The package's exact-rollout oracle without its sonar part (a zero profile): the open-water
+    tests compute the planner cost by hand without the near-range term."""
 
-    Returns the true change of body velocity after the K commands (M = 1 member) and a zero sonar
-    profile (open water). It reads the live ``BatchedUnderwaterEnv``, so it is only an oracle.
-    """
-
-    image_size = None
-
-    def __init__(self, batched_env) -> None:
-        import mujoco  # after aquajepa.sim, which picks the OpenGL backend before MuJoCo loads
-
-        self.envs = batched_env.envs
-        self.scratch = [mujoco.MjData(e.model) for e in self.envs]
-
-    def rollout(self, index: int, sequence: np.ndarray) -> np.ndarray:
-        """True body-velocity change (3,) after executing ``sequence`` (K, 8) from the current state."""
-        import mujoco
-
-        env, scratch = self.envs[index], self.scratch[index]
-        saved = env.data
-        mujoco.mj_copyData(scratch, env.model, saved)
-        before = saved.xmat[env.body].reshape(3, 3).T @ saved.qvel[:3]
-        env.data = scratch
-        try:
-            for command in sequence:
-                env._integrate(thrust_wrench(command, env.efficiency, env.params).tolist())
-            after = scratch.xmat[env.body].reshape(3, 3).T @ scratch.qvel[:3]
-        finally:
-            env.data = saved
-        return after - before
-
-    def __call__(self, inputs, candidates, dt):
-        b, c = candidates.shape[:2]
-        seqs = candidates.double().numpy()
-        dv = np.array([[self.rollout(i, seqs[i, j]) for j in range(c)] for i in range(b)])
-        return {"dv": torch.as_tensor(dv, dtype=torch.float32)[None],
-                "sonar_profile": torch.zeros(1, b, c, 32)}
+    def __init__(self, batched_env=None) -> None:
+        super().__init__(batched_env, sonar=False)
 
 
 @pytest.fixture(scope="session")
@@ -63,4 +30,4 @@ def open_water_scenario():
 
 @pytest.fixture(scope="session")
 def oracle_class():
-    return OraclePredictor
+    return OpenWaterOracle
