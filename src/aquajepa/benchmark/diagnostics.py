@@ -20,11 +20,12 @@ The oracle reads the live :class:`~aquajepa.sim.BatchedUnderwaterEnv`, so it is 
 with it: pass :meth:`OracleController.env_factory` (or :func:`oracle_env_factory`) as the
 ``env_factory`` of ``run_episodes``.
 
-Cost (measured on the shared 2-core development machine at load 5.5, one thread, B = 1, default
-sensors with a 96 x 128 sonar fan): about 70 ms per replan (64-99 ms, p10-p90), 25-45 ms of it
-physics (up to 59 x 5 env steps of 5 substeps), the rest one sonar render per distinct
-candidate; a 55 s episode (110 replans) takes about 8 s. Under heavier load (6 episodes in one
-batch, 32x40) it was 157 ms per replan and environment. See docs/planner.md.
+Cost (one thread, B = 1, default sensors with a 96 x 128 sonar fan, on the shared 2-core
+development machine): about 65 ms of CPU per replan (62-81 ms, p10-p90, two 55 s scenarios),
+25-45 ms of it physics (up to 59 x 5 env steps of 5 substeps), the rest one sonar render per
+distinct candidate; wall time 70-160 ms per replan with the machine's load (5.5-6.5). A 55 s
+episode (110 replans) costs about 7 CPU-s. B environments cost B times that (sequential
+rollouts). See docs/planner.md.
 """
 
 from __future__ import annotations
