@@ -125,7 +125,7 @@ def test_oracle_beats_blind_on_a_small_layout(basis):
 
 def test_oracle_controller_refuses_an_unknown_execution_option(basis):
     with pytest.raises(ValueError, match="execution"):
-        OracleController(basis, execution="sequence")
+        OracleController(basis, execution="last")
     # With no option the planner default is kept; the factory binds the oracle to the env it builds.
     controller = OracleController(basis)
     env = controller.env_factory([_scenario("open_arc/j0.10/nominal/r0")], SENSORS)

@@ -31,7 +31,6 @@ rollouts). See docs/planner.md.
 from __future__ import annotations
 
 import copy
-import inspect
 from collections.abc import Callable, Sequence
 
 import numpy as np
@@ -199,17 +198,12 @@ class OracleController(PlannerController):
     """The shared planner driven by the :class:`OraclePredictor`, without residual (the model is
     exact): ``PlannerController(OraclePredictor(), basis, use_residual=False)``.
 
-    ``execution`` is passed to the planner controller when it has that option (how a chosen
-    sequence is executed); ``None`` keeps its default. Run it with
+    ``execution``: how the chosen candidate runs (see ``select_sequence``), the same option as the
+    learned planners'. Run it with
     ``run_episodes(controller, scenarios, sensors, env_factory=controller.env_factory)``.
     """
 
-    def __init__(self, basis: PrimitiveBasis, execution: str | None = None, sonar: bool = True) -> None:
-        options = {}
-        if execution is not None:
-            if "execution" not in inspect.signature(PlannerController.__init__).parameters:
-                raise ValueError(f"execution: this planner has no execution option (got {execution!r})")
-            options["execution"] = execution
+    def __init__(self, basis: PrimitiveBasis, execution: str = "sequence", sonar: bool = True) -> None:
         self.oracle = OraclePredictor(sonar=sonar)
-        super().__init__(self.oracle, basis, use_residual=False, **options)
+        super().__init__(self.oracle, basis, use_residual=False, execution=execution)
         self.env_factory = oracle_env_factory(self.oracle)
