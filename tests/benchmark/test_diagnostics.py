@@ -17,8 +17,8 @@ from aquajepa.benchmark.diagnostics import (
     oracle_env_factory,
 )
 from aquajepa.control.candidates import PrimitiveBasis, build_candidates
+from aquajepa.control.rollout import PlannerController, ReactiveController, run_episodes
 from aquajepa.data.windows import sonar_profile
-from aquajepa.evaluation.closed_loop import PlannerController, ReactiveController, run_episodes
 from aquajepa.sim import BatchedUnderwaterEnv, Scenario, SensorConfig, UnderwaterEnv, factorial_scenarios
 
 SENSORS = SensorConfig(image_height=32, image_width=40)

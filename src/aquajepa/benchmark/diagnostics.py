@@ -38,7 +38,7 @@ import torch
 
 from aquajepa.control.candidates import PrimitiveBasis
 from aquajepa.control.reactive import ReactiveGains, reactive_command
-from aquajepa.evaluation.closed_loop import PlannerController  # moves to control/rollout.py (issue 12)
+from aquajepa.control.rollout import PlannerController
 from aquajepa.sim.vehicle import thrust_wrench
 
 # The reactive law without its senses: no DVL feedback, no sonar braking or sidestep. Its
