@@ -21,11 +21,12 @@ class OpenWaterOracle(OraclePredictor):
 
 @pytest.fixture(scope="session")
 def open_water_scenario():
-    """4 m south of the open-arc goal, facing it; the nearest pillar is > 2 m off the path. 16 s,
-    DVL lost 5-8 s."""
+    """A nominal factorial world (current, lighting, noise of open_arc/j0.10/nominal/r0) without
+    obstacles: 4 m south of the goal (10, 0, -2), facing it. 24 s (the paper's vehicle covers the
+    4 m at about 0.3 m/s after a 1.5 s rise), DVL lost 5-8 s."""
     base = next(s for s in factorial_scenarios(1) if s.scenario_id == "open_arc/j0.10/nominal/r0")
-    return replace(base, initial_pose=(11.0, -4.0, -2.0, np.pi / 2), duration=16.0,
-                   dvl_loss_windows=((5.0, 8.0),))
+    return replace(base, layout="open_water", initial_pose=(10.0, -4.0, -2.0, np.pi / 2), duration=24.0,
+                   dvl_loss_windows=((5.0, 8.0),), scenario_id="open_water/j0.10/nominal/r0")
 
 
 @pytest.fixture(scope="session")

@@ -19,7 +19,7 @@ from aquajepa.control.rollout import (
 from aquajepa.facts import REPLAN_EVERY
 from aquajepa.sim import BatchedUnderwaterEnv, SensorConfig
 from aquajepa.sim.frames import quaternion_to_matrix
-from aquajepa.sim.vehicle import allocation_matrix
+from aquajepa.sim.vehicle import BLUEROV2_HEAVY, BLUEROV2_HEAVY_T200, allocation_matrix
 
 SENSORS = SensorConfig(image_height=32, image_width=40)
 
@@ -41,9 +41,9 @@ class RecordingEnv(BatchedUnderwaterEnv):
         return super().step(actions, observe=observe)
 
 
-def oracle_factory(oracle_class, holder: dict):
+def oracle_factory(oracle_class, holder: dict, params=BLUEROV2_HEAVY):
     def make(scenarios, sensors):
-        env = BatchedUnderwaterEnv(scenarios, sensors)
+        env = BatchedUnderwaterEnv(scenarios, sensors, params)
         holder["oracle"].__init__(env)
         return env
     return make
@@ -117,7 +117,7 @@ def test_chosen_sequence_runs_between_updates_and_observation_only_at_replans(ba
     (result,) = run_episodes(controller, [open_water_scenario], SENSORS, env_factory=make)
     commands = result.trajectory["commands"]
     steps = len(commands)
-    assert steps == 160
+    assert steps == round(open_water_scenario.duration / 0.1)
     assert list(result.trajectory["replan_steps"]) == list(range(0, steps, REPLAN_EVERY))
     blocks = commands.reshape(-1, REPLAN_EVERY, 8)
     chosen = result.trajectory["chosen_candidate"]
@@ -188,8 +188,12 @@ def test_episode_metrics_by_hand():
     commands = np.zeros((3, 8))
     commands[1, 0], commands[2, 0], commands[2, 1] = 0.3, 0.1, -0.2
     m = episode_metrics(distance, clearance, np.array([False, True, False]), commands)
-    assert m == {"success": True, "final_error": 0.9, "mean_error": pytest.approx(5.9 / 3), "collision": True,
-                 "min_clearance": 0.7, "command_tv": pytest.approx(0.3 + 0.2 + 0.2)}
+    # An obstacle contact fails the episode whatever the final distance (the collision rule).
+    assert m == {"success": False, "final_error": 0.9, "mean_error": pytest.approx(5.9 / 3), "collision": True,
+                 "seabed_contact": False, "min_clearance": 0.7, "command_tv": pytest.approx(0.3 + 0.2 + 0.2)}
+    # Seabed contact is reported apart and is no failure by itself.
+    m = episode_metrics(distance, clearance, np.zeros(3, bool), commands, seabed_contact=np.array([True, False, False]))
+    assert m["success"] and m["seabed_contact"] and not m["collision"]
     assert not episode_metrics(np.array([1.01]), np.array([1.0]), np.array([False]), commands[:1])["success"]
 
 
@@ -237,11 +241,14 @@ def ramp_lover(oracle_class):
 @pytest.mark.parametrize("execution", ["first", "sequence"])
 def test_a_model_that_overrates_ramps_traps_only_a_planner_that_runs_the_first_command(
         basis, open_water_scenario, oracle_class, execution):
+    # On the T200 vehicle, where issue 14 measured the trap (a 1.6x ramp overrating): the paper's
+    # slower Stonefish-thruster vehicle changes its velocity less within 0.5 s and 1.6x no longer
+    # lifts the ramps above the constant commands. The test is about the planner's execution.
     lover = ramp_lover(oracle_class)
     holder = {"oracle": lover.__new__(lover)}
     controller = StateRecordingController(holder["oracle"], basis, execution=execution)
-    (result,) = run_episodes(controller, [open_water_scenario], SENSORS,
-                             env_factory=oracle_factory(lover, holder))
+    (result,) = run_episodes(controller, [open_water_scenario.with_changes(duration=16.0)], SENSORS,
+                             env_factory=oracle_factory(lover, holder, BLUEROV2_HEAVY_T200))
     chosen = result.trajectory["chosen_candidate"]
     surge_residual = torch.stack(controller.residuals)[:, 0, 0]
     if execution == "first":
@@ -258,3 +265,43 @@ def test_a_model_that_overrates_ramps_traps_only_a_planner_that_runs_the_first_c
         assert surge_residual.abs().max().item() < 0.05
         assert result.metrics["mean_error"] < 2.0
         assert result.metrics["success"] and result.metrics["final_error"] < 0.5
+
+
+class _ConstantController:
+    """Holds one command at every replan (no sensing): drives the vehicle into what is ahead."""
+
+    needs_images = False
+
+    def __init__(self, command: np.ndarray) -> None:
+        self.command = command
+
+    def reset(self, batch: int) -> None:
+        del batch
+
+    def act(self, obs, goal_body, dvl_valid):
+        return np.repeat(self.command[None], len(goal_body), axis=0), np.full(len(goal_body), -1)
+
+
+def test_an_obstacle_collision_ends_the_episode_as_a_failure(basis):
+    from aquajepa.sim import Scenario
+    from aquajepa.sim.scene import build_layout
+    from aquajepa.sim.vehicle import BLUEROV2_HEAVY, wrench_to_command
+
+    # 0.4 m (hull to surface) west of the open arc's first pillar, facing it, pushing at 0.6;
+    # an open-water twin (no pillar) shows the same push would otherwise keep going.
+    base = Scenario(layout="open_arc", seed=3, duration=4.0)
+    pillar = build_layout("open_arc", base.seed).obstacles[0]
+    start = (pillar.x - pillar.size[0] - BLUEROV2_HEAVY.hull_half_size[0] - 0.4, pillar.y, -2.0, 0.0)
+    rammed = base.with_changes(initial_pose=start)
+    free = Scenario(layout="open_water", initial_pose=start, duration=4.0, seed=3)
+    surge = 0.6 * wrench_to_command(np.array([1.0, 0, 0, 0, 0, 0]))
+    hit, missed = run_episodes(_ConstantController(surge), [rammed, free], SENSORS)
+    contact = hit.trajectory["collision"]
+    first = int(np.argmax(contact))
+    assert contact.any() and hit.metrics["collision"] and not hit.metrics["success"]
+    assert not hit.metrics["seabed_contact"]
+    # Terminated at the first contact: every later command is zero (the vehicle idles).
+    assert np.all(hit.trajectory["commands"][first + 1:] == 0.0)
+    assert np.all(hit.trajectory["commands"][: first + 1] == surge)
+    assert first + 1 < len(contact)
+    assert not missed.metrics["collision"] and np.all(missed.trajectory["commands"] == surge)

@@ -6,9 +6,19 @@ import numpy as np
 import pytest
 
 from aquajepa.sim import Scenario, UnderwaterEnv
-from aquajepa.sim.vehicle import BLUEROV2_HEAVY, thrust_wrench, wrench_to_command
+from aquajepa.sim.vehicle import (
+    BLUEROV2_HEAVY,
+    BLUEROV2_HEAVY_T200,
+    ThrusterDrive,
+    VehicleParams,
+    thrust_curve,
+    thrust_wrench,
+    wrench_to_command,
+)
 
-P = BLUEROV2_HEAVY
+# The Fossen-integration checks run on the T200 vehicle with von Benzon's damping (the numbers of
+# docs/simulator.md); the paper's Stonefish thruster is checked below.
+P = BLUEROV2_HEAVY_T200
 
 
 def _fossen_reference(axis: int, force: float, t_end: float, dt: float = 1e-4) -> tuple[np.ndarray, np.ndarray]:
@@ -48,7 +58,7 @@ def _time_to_fraction(ts: np.ndarray, us: np.ndarray, fraction: float) -> float:
 
 
 def _fine_env(scenario: Scenario) -> UnderwaterEnv:
-    env = UnderwaterEnv(scenario)
+    env = UnderwaterEnv(scenario, params=P)
     env.reset(observe=False)
     env.substeps = 1  # integrate one 0.02 s physics step at a time to resolve the time constant
     return env
@@ -56,7 +66,7 @@ def _fine_env(scenario: Scenario) -> UnderwaterEnv:
 
 def test_full_forward_terminal_speed_and_time_constant_match_fossen():
     command = wrench_to_command(np.array([1.0, 0, 0, 0, 0, 0]))
-    thrust = thrust_wrench(command, np.ones(8))
+    thrust = thrust_wrench(command, np.ones(8), P)
     assert thrust[0] == pytest.approx(4 * 51.5 / math.sqrt(2), rel=1e-6)
     assert np.allclose(thrust[1:], 0.0, atol=1e-9)  # pure surge: no sway, heave or moments
 
@@ -92,7 +102,7 @@ def test_full_command_steady_state_matches_fine_step_fossen_integration(axis, ex
     # velocity exponentially and adding the thrust explicitly settled ~4 % fast (1.008, 1.000 m/s).
     wrench = np.zeros(6)
     wrench[axis] = 1.0
-    thrust = thrust_wrench(wrench_to_command(wrench), np.ones(8))
+    thrust = thrust_wrench(wrench_to_command(wrench), np.ones(8), P)
     net_buoyancy = P.buoyancy - P.weight if axis == 2 else 0.0  # +2.3 N, acts along heave
     # Start 0.5 m above the seabed so the 2.5 s heave climb stays below the surface.
     env = _fine_env(Scenario(layout="open_water", initial_pose=(0.0, 0.0, -4.5, 0.0)))
@@ -147,3 +157,54 @@ def test_at_rest_moves_no_more_than_documented():
     assert np.linalg.norm(moved[:2]) < 1e-3
     assert 0.0 < info["velocity"][2] <= 0.06
     assert abs(_roll(info["quaternion"])) < 1e-3
+
+
+def test_stonefish_thruster_is_quadratic_in_the_setpoint_and_falls_with_inflow():
+    # Stonefish Thruster.cpp with the public Stonefish BlueROV2's specs (kT 0.167, 3250 rpm,
+    # D 0.076 m): rho kT D^4 n^2 at zero inflow, 16.8 N at full setpoint, 3.4 N at 0.45.
+    assert BLUEROV2_HEAVY.thruster_model == "stonefish"
+    full, clip, reverse = thrust_curve(np.array([1.0, 0.45, -1.0]))
+    n = 3250.0 / 60.0
+    assert full == pytest.approx(1025.0 * 0.167 * 0.076 ** 4 * n * n, rel=1e-9)
+    assert full == pytest.approx(16.76, abs=0.01) and clip == pytest.approx(3.393, abs=0.001)
+    assert reverse == pytest.approx(-full)  # symmetric
+    # One thruster at 0.45, the vehicle moving 0.3 m/s through the water along that thruster's
+    # axis: 2 rho A (k1 w^2 + k2 w D n + k3 D^2 n^2), about half the static thrust.
+    command = np.zeros(8)
+    command[4] = 0.45  # V-FR pushes along body +z
+    drive = ThrusterDrive(command, np.ones(8))
+    static = drive.body_wrench([0.0] * 6)
+    moving = drive.body_wrench([0.0, 0.0, 0.3, 0.0, 0.0, 0.0])
+    d, n45 = 0.076, 0.45 * n
+    expected = 2 * 1025.0 * math.pi * d * d / 4 * (-0.3 * 0.09 - 0.3 * 0.3 * d * n45 + 2 * 0.167 / math.pi * d * d * n45 ** 2)
+    assert static[2] == pytest.approx(clip, rel=1e-9)
+    assert moving[2] == pytest.approx(expected, rel=1e-9)
+    assert 0.4 < moving[2] / static[2] < 0.55
+    # Moving against the thrust raises it (negative inflow).
+    assert drive.body_wrench([0.0, 0.0, -0.3, 0.0, 0.0, 0.0])[2] > static[2]
+
+
+def test_thruster_model_option():
+    t200 = thrust_curve(np.array([1.0, -1.0]), BLUEROV2_HEAVY_T200)
+    assert t200 == pytest.approx([51.5, -40.2])
+    assert ThrusterDrive(np.full(8, 0.3), np.ones(8), BLUEROV2_HEAVY_T200).body_wrench([0.5] * 6) == pytest.approx(
+        thrust_wrench(np.full(8, 0.3), np.ones(8), BLUEROV2_HEAVY_T200).tolist())  # T200: no inflow effect
+    from aquajepa.sim.vehicle import HORIZONTAL_WU2018_DAMPING, VON_BENZON_DAMPING
+
+    assert (BLUEROV2_HEAVY.linear_damping, BLUEROV2_HEAVY.quadratic_damping) == HORIZONTAL_WU2018_DAMPING
+    assert (P.linear_damping, P.quadratic_damping) == VON_BENZON_DAMPING
+    with pytest.raises(ValueError, match="thruster_model"):
+        VehicleParams(thruster_model="t300")
+
+
+@pytest.mark.parametrize(("params", "expected"), [(BLUEROV2_HEAVY, 0.410), (BLUEROV2_HEAVY_T200, 0.490)],
+                         ids=["stonefish+wu2018", "t200+von_benzon"])
+def test_surge_speed_at_the_planner_clip(params, expected):
+    # Surge pattern at the planner's 0.45 clip, 15 s from rest in still water.
+    env = UnderwaterEnv(Scenario(layout="open_water", initial_pose=(0.0, 0.0, -2.5, 0.0)), params=params)
+    env.reset(observe=False)
+    command = 0.45 * wrench_to_command(np.array([1.0, 0, 0, 0, 0, 0]), params)
+    for _ in range(150):
+        env.step(command, observe=False)
+    surge = (env.data.xmat[env.body].reshape(3, 3).T @ env.data.qvel[:3])[0]
+    assert surge == pytest.approx(expected, abs=0.003)

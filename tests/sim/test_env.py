@@ -123,8 +123,32 @@ def test_every_factorial_scenario_is_its_own_world_with_a_collision_free_offset_
         env = UnderwaterEnv(s, tiny)
         _, info = env.reset(observe=False)
         assert np.allclose(info["position"], s.initial_pose[:3])
-        assert info["min_clearance"] > 1.5, s.scenario_id
-        assert 10.4 <= info["distance_to_goal"] <= 12.6, s.scenario_id
+        assert info["min_clearance"] > 1.0, s.scenario_id
+        # The layouts' 11-12 m routes x EVALUATION_ROUTE_SCALE 0.7, +-0.5 m of start offset.
+        assert 7.2 <= info["distance_to_goal"] <= 8.9, s.scenario_id
+        # Lever 4: the offset start's straight route is as clear as the layout's own, less 5 cm.
+        designed = sim.scenarios.route_clearance(nominal := sim.build_layout(s.layout, s.seed), nominal.start[:2])
+        assert sim.scenarios.route_clearance(nominal, s.initial_pose[:2]) >= designed - 0.05 - 1e-9, s.scenario_id
+
+
+def test_evaluation_route_scale_shortens_the_route_and_keeps_its_clearances():
+    from aquajepa.sim import scene
+
+    assert scene.EVALUATION_ROUTE_SCALE == 0.7
+    for name in scene.EVALUATION_LAYOUTS:
+        drawn = scene._FIXED_BUILDERS[name](np.random.default_rng([5, 7]))  # build_layout's stream
+        scaled = scene.build_layout(name, 5)
+        start = np.array(drawn.start[:2])
+        route = np.array(drawn.goal[:2]) - start
+        unit = route / np.linalg.norm(route)
+        normal = np.array([-unit[1], unit[0]])
+        assert np.linalg.norm(np.array(scaled.goal[:2]) - start) == pytest.approx(0.7 * np.linalg.norm(route))
+        for a, b in zip(drawn.obstacles, scaled.obstacles, strict=True):
+            pa, pb = np.array([a.x, a.y]) - start, np.array([b.x, b.y]) - start
+            assert pb @ normal == pytest.approx(pa @ normal)  # across the route: unchanged
+            assert pb @ unit == pytest.approx(0.7 * (pa @ unit))  # along it: scaled
+            assert b.size[1:] == a.size[1:] and b.kind == a.kind
+            assert b.size[0] == pytest.approx(a.size[0] * (0.7 if a.kind == "box" else 1.0))
 
 
 def test_goals_reachable_and_obstacles_near_the_path():
@@ -164,3 +188,39 @@ def test_missing_gl_backend_names_the_package(monkeypatch):
     env = UnderwaterEnv(Scenario(layout="open_water"), SensorConfig(image_height=20, image_width=28))
     with pytest.raises(RuntimeError, match="libosmesa6"):
         env.reset()
+
+
+def _facing_first_pillar(gap: float = 0.5) -> tuple[Scenario, np.ndarray]:
+    """An open-arc scenario whose vehicle starts ``gap`` m (hull to pillar surface) west of the
+    first pillar, facing it, and the surge command that drives it there."""
+    from aquajepa.sim.scene import build_layout
+    from aquajepa.sim.vehicle import BLUEROV2_HEAVY, wrench_to_command
+
+    base = Scenario(layout="open_arc", seed=3, duration=6.0)
+    pillar = build_layout("open_arc", base.seed).obstacles[0]
+    start_x = pillar.x - pillar.size[0] - BLUEROV2_HEAVY.hull_half_size[0] - gap
+    scenario = base.with_changes(initial_pose=(start_x, pillar.y, -2.0, 0.0))
+    return scenario, 0.6 * wrench_to_command(np.array([1.0, 0, 0, 0, 0, 0]))
+
+
+def test_obstacle_and_seabed_contacts_are_reported_apart():
+    scenario, surge = _facing_first_pillar()
+    env = UnderwaterEnv(scenario)
+    _, info = env.reset(observe=False)
+    assert not info["obstacle_contact"] and not info["seabed_contact"] and not info["collision"]
+    hits = []
+    for _ in range(40):
+        _, _, terminated, _, info = env.step(surge, observe=False)
+        hits.append(info["obstacle_contact"])
+        assert not info["seabed_contact"] and not terminated  # the env itself ends nothing
+    assert any(hits) and info["collision"] == info["obstacle_contact"]
+    # The seabed (at 5 m depth): start 0.05 m above it and push down.
+    env = UnderwaterEnv(Scenario(layout="open_water", initial_pose=(0.0, 0.0, -4.82, 0.0), duration=3.0))
+    env.reset(observe=False)
+    down = np.array([0, 0, 0, 0, -0.6, -0.6, -0.6, -0.6])
+    seabed = []
+    for _ in range(10):
+        _, _, _, _, info = env.step(down, observe=False)
+        seabed.append(info["seabed_contact"])
+        assert not info["obstacle_contact"]
+    assert any(seabed) and info["collision"]

@@ -39,7 +39,6 @@ import torch
 from aquajepa.control.candidates import PrimitiveBasis
 from aquajepa.control.reactive import ReactiveGains, reactive_command
 from aquajepa.control.rollout import PlannerController
-from aquajepa.sim.vehicle import thrust_wrench
 
 # The reactive law without its senses: no DVL feedback, no sonar braking or sidestep. Its
 # feed-forward gain is NOMINAL_AMPLITUDE / VELOCITY_CAP = 0.75 command units per m/s.
@@ -114,9 +113,9 @@ class OraclePredictor:
         return dv, sonar_profile(image)
 
     def _rollout(self, index: int, sequence: np.ndarray, with_sonar: bool,
-                 thrust_cache: dict[bytes, list[float]] | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+                 thrust_cache: dict[bytes, object] | None = None, echoes_only: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
         """(dv (3,), raw sonar image (beams, bins) at t+K or None). ``thrust_cache`` maps a
-        command's bytes to its thrust wrench for this environment (commands repeat across the
+        command's bytes to its thruster drive for this environment (commands repeat across the
         library: a hold is one command five times)."""
         import mujoco
 
@@ -139,6 +138,8 @@ class OraclePredictor:
         dv = _body_velocity(world) - before
         if not with_sonar:
             return dv, None
+        if echoes_only:  # the caller adds the step's noise to all candidates at once
+            return dv, world.sonar.echoes(scratch)
         # The sonar the live env would render at t+K: same sensor, same noise stream of that step.
         step = live.step_index + len(sequence)
         return dv, world.sonar.observe(scratch, noise_rng(world.scenario.seed, step, "sonar"))
@@ -146,6 +147,7 @@ class OraclePredictor:
     def __call__(self, inputs: dict[str, torch.Tensor], candidates: torch.Tensor,
                  dt: torch.Tensor) -> dict[str, torch.Tensor]:
         from aquajepa.data.windows import sonar_profile
+        from aquajepa.sim.sensors import noise_rng
 
         del inputs, dt
         batch, count = candidates.shape[:2]
@@ -159,20 +161,27 @@ class OraclePredictor:
             # Identical candidates (neutral and a braking pulse at rest, a previous hold that
             # repeats a primitive) are rolled out once.
             unique, inverse = np.unique(sequences[b].reshape(count, -1), axis=0, return_inverse=True)
-            cache: dict[bytes, list[float]] = {}
-            rolled = [self._rollout(b, seq.reshape(sequences.shape[2:]), self.sonar, cache) for seq in unique]
+            cache: dict[bytes, object] = {}
+            rolled = [self._rollout(b, seq.reshape(sequences.shape[2:]), self.sonar, cache, echoes_only=True)
+                      for seq in unique]
             dv[b] = np.stack([r[0] for r in rolled])[inverse.reshape(-1)]
             if self.sonar:
-                profile[b] = sonar_profile(np.stack([r[1] for r in rolled]))[inverse.reshape(-1)]
+                # Every candidate world is at step t+K, whose sonar noise is one draw: noise, blur
+                # and gain run once over the stack (each image equals Sonar.observe of its world).
+                live = self.envs[b]
+                step = live.step_index + sequences.shape[2]
+                images = live.sonar.add_noise(np.stack([r[1] for r in rolled]),
+                                              noise_rng(live.scenario.seed, step, "sonar"))
+                profile[b] = sonar_profile(images)[inverse.reshape(-1)]
         return {"dv": torch.as_tensor(dv, dtype=torch.float32)[None],
                 "sonar_profile": torch.as_tensor(profile)[None]}
 
 
-def _thrust(env, command: np.ndarray) -> list[float]:
-    """Body thrust wrench (6 floats) of one command (8,), as ``UnderwaterEnv.step`` computes it
-    before its physics substeps (``env._integrate``). ``tests/control/test_diagnostics.py``
+def _thrust(env, command: np.ndarray):
+    """The thruster drive of one command (8,) (``vehicle.ThrusterDrive``: the body wrench at each
+    substep's inflow), as ``UnderwaterEnv.step`` builds it for its physics substeps (``env._integrate``). ``tests/control/test_diagnostics.py``
     checks the rollout against the env's own ``step``, so a change of the step's physics shows."""
-    return thrust_wrench(command, env.efficiency, env.params).tolist()
+    return env.drive(command)
 
 
 def _body_velocity(env) -> np.ndarray:
@@ -180,14 +189,15 @@ def _body_velocity(env) -> np.ndarray:
     return env.data.xmat[env.body].reshape(3, 3).T @ env.data.qvel[:3]
 
 
-def oracle_env_factory(oracle: OraclePredictor) -> Callable[[Sequence, object], object]:
-    """``env_factory(scenarios, sensors)`` for ``run_episodes``: builds the batched env and binds
-    ``oracle`` to it."""
+def oracle_env_factory(oracle: OraclePredictor, params=None) -> Callable[[Sequence, object], object]:
+    """``env_factory(scenarios, sensors)`` for ``run_episodes``: builds the batched env (vehicle
+    ``params``, default ``BLUEROV2_HEAVY``) and binds ``oracle`` to it."""
 
     def make(scenarios: Sequence, sensors):
         from aquajepa.sim import BatchedUnderwaterEnv
+        from aquajepa.sim.vehicle import BLUEROV2_HEAVY
 
-        env = BatchedUnderwaterEnv(list(scenarios), sensors)
+        env = BatchedUnderwaterEnv(list(scenarios), sensors, params or BLUEROV2_HEAVY)
         oracle.bind(env)
         return env
 
@@ -199,11 +209,12 @@ class OracleController(PlannerController):
     exact): ``PlannerController(OraclePredictor(), basis, use_residual=False)``.
 
     ``execution``: how the chosen candidate runs (see ``select_sequence``), the same option as the
-    learned planners'. Run it with
+    learned planners'. ``params``: the vehicle of the env it builds (default ``BLUEROV2_HEAVY``). Run it with
     ``run_episodes(controller, scenarios, sensors, env_factory=controller.env_factory)``.
     """
 
-    def __init__(self, basis: PrimitiveBasis, execution: str = "sequence", sonar: bool = True) -> None:
+    def __init__(self, basis: PrimitiveBasis, execution: str = "sequence", sonar: bool = True,
+                 params=None) -> None:
         self.oracle = OraclePredictor(sonar=sonar)
         super().__init__(self.oracle, basis, use_residual=False, execution=execution)
-        self.env_factory = oracle_env_factory(self.oracle)
+        self.env_factory = oracle_env_factory(self.oracle, params)

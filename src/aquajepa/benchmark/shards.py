@@ -26,7 +26,7 @@ from aquajepa.atomic import atomic_write, atomic_write_json
 from aquajepa.benchmark.studies import ControllerSpec
 
 RECORD_COLUMNS = ("study", "method", "seed", "scenario_id", "layout", "jerlov", "regime", "replicate", "cell",
-                  "success", "final_error", "mean_error", "collision", "min_clearance", "command_tv",
+                  "success", "final_error", "mean_error", "collision", "seabed_contact", "min_clearance", "command_tv",
                   "wall_time")
 SHARDS_DIR = "shards"
 

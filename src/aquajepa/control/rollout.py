@@ -65,26 +65,31 @@ def zero_invalid_dvl(proprio: np.ndarray, dvl_valid: np.ndarray) -> np.ndarray:
 
 
 def episode_metrics(distance: np.ndarray, clearance: np.ndarray, collision: np.ndarray,
-                    commands: np.ndarray) -> dict[str, Any]:
+                    commands: np.ndarray, seabed_contact: np.ndarray | None = None) -> dict[str, Any]:
     """Closed-loop outcomes of one episode.
 
     Args:
         distance: (T,) goal error (m, 3-D) after each of the T steps.
         clearance: (T + 1,) hull-to-obstacle clearance (m) at reset and after each step.
-        collision: (T,) bool contact during each step.
+        collision: (T,) bool obstacle contact during each step.
         commands: (T, 8) executed commands.
+        seabed_contact: (T,) bool seabed contact during each step (reported, not a failure).
 
     Returns:
-        success (final error <= ``SUCCESS_RADIUS``), final_error, mean_error (over the T post-step
-        samples), collision (any), min_clearance, command_tv (sum over t >= 1 of |u_t - u_{t-1}|_1).
+        success (final error <= ``SUCCESS_RADIUS`` and no obstacle contact: a collision ends the episode as a
+        failure whatever the distance), final_error, mean_error (over the T post-step samples),
+        collision (any obstacle contact), seabed_contact (any), min_clearance, command_tv (sum
+        over t >= 1 of |u_t - u_{t-1}|_1).
     """
     distance = np.asarray(distance, dtype=np.float64)
     final = float(distance[-1])
+    collided = bool(np.any(collision))
     return {
-        "success": bool(final <= SUCCESS_RADIUS),
+        "success": bool(final <= SUCCESS_RADIUS and not collided),
         "final_error": final,
         "mean_error": float(distance.mean()),
-        "collision": bool(np.any(collision)),
+        "collision": collided,
+        "seabed_contact": bool(np.any(seabed_contact)) if seabed_contact is not None else False,
         "min_clearance": float(np.min(clearance)),
         "command_tv": float(np.abs(np.diff(np.asarray(commands, dtype=np.float64), axis=0)).sum()),
     }
@@ -281,7 +286,7 @@ def run_episodes(controller: Controller, scenarios: Sequence, sensors, on_step: 
         clearance = [np.asarray(info["min_clearance"], np.float64)]
         dvl_valid = [np.asarray(info["dvl_valid"], bool)]
         times = [np.asarray(info["time"], np.float64)]
-        distance, collision, commands_log, replans, chosen = [], [], [], [], []
+        distance, collision, seabed, commands_log, replans, chosen = [], [], [], [], [], []
         done = np.zeros(n, dtype=bool)
         plan = np.zeros((n, REPLAN_EVERY, ACTION_DIM))
         for t in range(steps):
@@ -293,7 +298,7 @@ def run_episodes(controller: Controller, scenarios: Sequence, sensors, on_step: 
                 plan = np.where(done[:, None, None], 0.0, executable_plan(plan, n))  # finished episodes idle
                 replans.append(t)
                 chosen.append(best)
-            commands = plan[:, t % REPLAN_EVERY]
+            commands = np.where(done[:, None], 0.0, plan[:, t % REPLAN_EVERY])  # ended episodes idle
             observe = render_images and (t + 1) % REPLAN_EVERY == 0 and t + 1 < steps
             obs, _, terminated, truncated, info = env.step(commands, observe=observe)
             commands_log.append(commands.copy())
@@ -303,8 +308,13 @@ def run_episodes(controller: Controller, scenarios: Sequence, sensors, on_step: 
             dvl_valid.append(np.asarray(info["dvl_valid"], bool))
             times.append(np.asarray(info["time"], np.float64))
             distance.append(np.asarray(info["distance_to_goal"], np.float64))
-            collision.append(np.asarray(info["collision"], bool))
-            done |= np.asarray(terminated, bool) | np.asarray(truncated, bool)
+            # The collision rule (docs/benchmark-calibration.md): an obstacle contact terminates
+            # the episode (a failure); the vehicle then idles (zero commands) to the end of the
+            # lockstep batch. Seabed contact is logged apart and ends nothing.
+            obstacle = np.asarray(info["obstacle_contact"], bool)
+            collision.append(obstacle)
+            seabed.append(np.asarray(info["seabed_contact"], bool))
+            done |= np.asarray(terminated, bool) | np.asarray(truncated, bool) | obstacle
             if on_step is not None:
                 on_step()
         goal = np.asarray(info["goal"], np.float64)
@@ -315,7 +325,7 @@ def run_episodes(controller: Controller, scenarios: Sequence, sensors, on_step: 
     wall = (time.perf_counter() - start) / n
     stacked = {name: np.stack(values, axis=1) for name, values in (
         ("position", position), ("quaternion", quaternion), ("clearance", clearance),
-        ("dvl_valid", dvl_valid), ("time", times), ("distance", distance), ("collision", collision),
+        ("dvl_valid", dvl_valid), ("time", times), ("distance", distance), ("collision", collision), ("seabed_contact", seabed),
         ("commands", commands_log), ("chosen_candidate", chosen))}
     results = []
     for i, scenario in enumerate(scenarios):
@@ -323,7 +333,7 @@ def run_episodes(controller: Controller, scenarios: Sequence, sensors, on_step: 
         trajectory.update(goal=goal[i], replan_steps=np.asarray(replans), initial_observation_digest=np.asarray(digests[i]),
                           scenario_json=np.asarray(json.dumps(scenario.to_dict())))
         metrics = episode_metrics(trajectory["distance"], trajectory["clearance"], trajectory["collision"],
-                                  trajectory["commands"])
+                                  trajectory["commands"], trajectory["seabed_contact"])
         metrics["wall_time"] = wall
         results.append(EpisodeResult(scenario, metrics, trajectory))
     return results

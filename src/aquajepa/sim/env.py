@@ -24,7 +24,7 @@ from aquajepa.sim.sensors import (
     noise_rng,
     pressure_measure,
 )
-from aquajepa.sim.vehicle import BLUEROV2_HEAVY, Hydrodynamics, VehicleParams, thrust_wrench
+from aquajepa.sim.vehicle import BLUEROV2_HEAVY, Hydrodynamics, ThrusterDrive, VehicleParams
 from aquajepa.sim.water import current_vector
 
 CLEARANCE_HORIZON = 20.0  # m: clearances beyond this are reported as this value
@@ -76,6 +76,7 @@ class UnderwaterEnv(gym.Env):
         self.hull = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, "hull")
         self.obstacle_geoms = [mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, f"obstacle{i}")
                                for i in range(len(layout.obstacles))]
+        self._obstacle_set = frozenset(self.obstacle_geoms)
         reflectivity = np.full(self.model.ngeom, SEABED_REFLECTIVITY)
         for gid, ob in zip(self.obstacle_geoms, layout.obstacles, strict=True):
             reflectivity[gid] = ob.reflectivity
@@ -120,14 +121,13 @@ class UnderwaterEnv(gym.Env):
         self.step_index = 0
         self._prev_velocity = np.zeros(3)
         self._accel = np.zeros(3)
-        self._collided = False
+        self._obstacle_contact = self._seabed_contact = False
         return self._observe(observe), self._info()
 
     def step(self, action, observe: bool = True):
         """Advance 0.1 s holding ``action`` (8,) in [-1, 1]; camera and sonar only if ``observe``."""
         u = check_action(action)
-        thrust = thrust_wrench(u, self.efficiency, self.params).tolist()
-        self._collided = self._integrate(thrust)
+        self._obstacle_contact, self._seabed_contact = self._integrate(self.drive(u))
         self.step_index += 1
         velocity = self.data.qvel[:3].copy()
         self._accel = (velocity - self._prev_velocity) / CONTROL_DT
@@ -136,20 +136,31 @@ class UnderwaterEnv(gym.Env):
         truncated = self.time >= self.scenario.duration - 1e-9
         return obs, -info["distance_to_goal"], False, truncated, info
 
-    def _integrate(self, thrust: list[float]) -> bool:
-        """Physics substeps at the model timestep with hydrodynamic forces; True on any contact."""
+    def drive(self, command: np.ndarray) -> ThrusterDrive:
+        """The thrusters driven by ``command`` (8,) with this scenario's efficiencies."""
+        return ThrusterDrive(command, self.efficiency, self.params)
+
+    def _integrate(self, drive: ThrusterDrive) -> tuple[bool, bool]:
+        """Physics substeps at the model timestep with hydrodynamic forces; returns (obstacle
+        contact, seabed contact) during the step. The thrust is evaluated every substep, since
+        the Stonefish thruster model's thrust falls with the inflow (vehicle.ThrusterDrive)."""
         m, d, dt, body = self.model, self.data, self.model.opt.timestep, self.body
-        contact = False
+        obstacle = seabed = False
         for _ in range(self.substeps):
             qpos = d.qpos
             xmat = rotation_entries(qpos[3], qpos[4], qpos[5], qpos[6])
-            force, torque = self.hydro.wrench(d.qvel, xmat, self._current, dt, thrust)
+            force, torque = self.hydro.wrench(d.qvel, xmat, self._current, dt, drive)
             d.xfrc_applied[body, :3] = force
             d.xfrc_applied[body, 3:] = torque
             mujoco.mj_step(m, d)
-            contact = contact or d.ncon > 0
+            for i in range(d.ncon):
+                contact = d.contact[i]
+                if contact.geom1 in self._obstacle_set or contact.geom2 in self._obstacle_set:
+                    obstacle = True
+                else:
+                    seabed = True  # the only other geoms: the hull and the seabed plane
         mujoco.mj_kinematics(m, d)
-        return contact
+        return obstacle, seabed
 
     # -- sensing ------------------------------------------------------------------------------
     def _observe(self, observe: bool) -> dict[str, np.ndarray]:
@@ -186,7 +197,10 @@ class UnderwaterEnv(gym.Env):
             "position": position, "quaternion": d.qpos[3:7].copy(), "velocity": d.qvel[:3].copy(),
             "angular_velocity": d.qvel[3:6].copy(), "goal": self.goal.copy(),
             "distance_to_goal": float(np.linalg.norm(self.goal - position)),
-            "min_clearance": self.min_clearance(), "collision": bool(self._collided),
+            "min_clearance": self.min_clearance(),
+            # collision: any contact (as the data schema records it); obstacle and seabed apart.
+            "collision": bool(self._obstacle_contact or self._seabed_contact),
+            "obstacle_contact": bool(self._obstacle_contact), "seabed_contact": bool(self._seabed_contact),
             "dvl_valid": bool(self._dvl_valid),
         }
 

@@ -20,13 +20,17 @@ DVL_LOSS_WINDOWS: tuple[tuple[float, float], ...] = ((10.0, 15.0), (25.0, 30.0),
 TRAINING_MAX_CURRENT = 0.12  # m/s: keeps the 0.18 m/s shift out of training data
 # Start-pose offset of a factorial scenario, relative to its layout's nominal start and drawn
 # uniformly per scenario: along / across the straight start-goal route (m) and yaw (rad, from
-# the layout's start heading, which faces the goal). Small enough that the hull starts >= 1.5 m
-# clear of every obstacle (1.87 m at worst over the 120) and the goal 10.5-12.5 m away (the
-# layouts' 11-12 m +-0.5 m); large enough that replicates meet the obstacles at different lateral
-# offsets and headings.
+# the layout's start heading, which faces the goal). Small enough that the hull starts >= 1 m
+# clear of every obstacle (1.09 m at worst over the 120) and the goal 7.2-8.9 m away (the
+# layouts' 7.7-8.4 m +-0.5 m); large enough that replicates meet the obstacles at different
+# lateral offsets and headings.
 START_OFFSET_ALONG = 0.5  # m
 START_OFFSET_ACROSS = 0.5  # m
 START_YAW_OFFSET = math.pi / 6  # rad
+# Calibration lever 4 (docs/benchmark-calibration.md): the start offset keeps the straight route
+# at least as clear of the obstacles as the layout's designed route, less this slack (m).
+ROUTE_CLEARANCE_RULE = True
+ROUTE_CLEARANCE_SLACK = 0.05
 
 
 @dataclass(frozen=True)
@@ -194,8 +198,44 @@ def offset_start_pose(layout: str, seed: int) -> tuple[float, float, float, floa
     along = float(rng.uniform(-START_OFFSET_ALONG, START_OFFSET_ALONG))
     across = float(rng.uniform(-START_OFFSET_ACROSS, START_OFFSET_ACROSS))
     turn = float(rng.uniform(-START_YAW_OFFSET, START_YAW_OFFSET))
-    return (x + along * math.cos(route) - across * math.sin(route),
-            y + along * math.sin(route) + across * math.cos(route), z, yaw + turn)
+
+    def moved(a: float, c: float) -> tuple[float, float]:
+        return x + a * math.cos(route) - c * math.sin(route), y + a * math.sin(route) + c * math.cos(route)
+
+    if ROUTE_CLEARANCE_RULE:
+        # Obstacles relative to the straight route: an offset may not bring the straight start-goal
+        # line closer to an obstacle than the layout's own line (from its nominal start) minus
+        # ROUTE_CLEARANCE_SLACK; otherwise the across offset is redrawn (same stream, <= 64 tries,
+        # then none). docs/benchmark-calibration.md, lever 4.
+        designed = route_clearance(nominal, (x, y))
+        for _ in range(64):
+            if route_clearance(nominal, moved(along, across)) >= designed - ROUTE_CLEARANCE_SLACK:
+                break
+            across = float(rng.uniform(-START_OFFSET_ACROSS, START_OFFSET_ACROSS))
+        else:
+            across = 0.0
+    px, py = moved(along, across)
+    return (px, py, z, yaw + turn)
+
+
+def route_clearance(layout, start_xy: tuple[float, float], samples: int = 121) -> float:
+    """Smallest horizontal distance (m) from the straight segment ``start_xy`` -> goal to the surface
+    of any obstacle of ``layout`` (cylinders: centre distance minus radius; boxes: distance to the
+    rotated rectangle); inf without obstacles. The hull's own half width is not subtracted."""
+    t = np.linspace(0.0, 1.0, samples)
+    px = start_xy[0] + t * (layout.goal[0] - start_xy[0])
+    py = start_xy[1] + t * (layout.goal[1] - start_xy[1])
+    best = math.inf
+    for ob in layout.obstacles:
+        dx, dy = px - ob.x, py - ob.y
+        if ob.kind == "cylinder":
+            d = np.hypot(dx, dy) - ob.size[0]
+        else:
+            c, s_ = math.cos(ob.yaw), math.sin(ob.yaw)
+            lx, ly = np.abs(c * dx + s_ * dy) - ob.size[0], np.abs(-s_ * dx + c * dy) - ob.size[1]
+            d = np.hypot(np.maximum(lx, 0.0), np.maximum(ly, 0.0)) + np.minimum(np.maximum(lx, ly), 0.0)
+        best = min(best, float(d.min()))
+    return best
 
 
 def sample_training_scenario(seed: int, duration: float = 30.0) -> Scenario:

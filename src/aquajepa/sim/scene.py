@@ -11,7 +11,7 @@ a real sonar/camera target. The vehicle starts 3 m above a flat seabed at 5 m de
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -160,10 +160,44 @@ _FIXED_BUILDERS = {"open_arc": _open_arc, "east_corridor": _east_corridor, "nort
                    "open_water": _open_water}
 
 
+# Calibration lever 5 (docs/benchmark-calibration.md): the evaluation layouts' along-route
+# coordinates (goal distance, obstacle positions and wall lengths along the start-goal route)
+# scaled by this factor; across-route offsets and obstacle sizes are kept, so every clearance to
+# the straight route is unchanged. 1.0 = the layouts as drawn in docs/simulator.md.
+EVALUATION_ROUTE_SCALE = 0.7
+
+
+def _scale_along_route(layout: Layout, scale: float) -> Layout:
+    """``layout`` with every point's along-route coordinate (from its start toward its goal)
+    multiplied by ``scale``; boxes parallel to the route get their length scaled too."""
+    if scale == 1.0:
+        return layout
+    x0, y0 = layout.start[0], layout.start[1]
+    route = math.atan2(layout.goal[1] - y0, layout.goal[0] - x0)
+    c, s_ = math.cos(route), math.sin(route)
+
+    def move(x: float, y: float) -> tuple[float, float]:
+        along, across = c * (x - x0) + s_ * (y - y0), -s_ * (x - x0) + c * (y - y0)
+        along *= scale
+        return x0 + c * along - s_ * across, y0 + s_ * along + c * across
+
+    obstacles = []
+    for ob in layout.obstacles:
+        x, y = move(ob.x, ob.y)
+        size = ob.size
+        if ob.kind == "box" and abs(math.sin(ob.yaw - route)) < 0.1:  # a wall along the route
+            size = (ob.size[0] * scale, *ob.size[1:])
+        obstacles.append(replace(ob, x=x, y=y, size=size))
+    gx, gy = move(layout.goal[0], layout.goal[1])
+    return replace(layout, goal=(gx, gy, layout.goal[2]), obstacles=tuple(obstacles))
+
+
 def build_layout(name: str, seed: int) -> Layout:
     """The layout ``name`` with its seed-dependent jitter (evaluation) or randomization (training)."""
     rng = np.random.default_rng([int(seed), 7])
     check_layout_name(name)
+    if name in EVALUATION_LAYOUTS:
+        return _scale_along_route(_FIXED_BUILDERS[name](rng), EVALUATION_ROUTE_SCALE)
     if name in _FIXED_BUILDERS:
         return _FIXED_BUILDERS[name](rng)
     return _training_layout(name, rng)

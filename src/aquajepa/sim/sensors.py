@@ -88,12 +88,12 @@ def gaussian_kernel(size: int = 5, sigma: float = 1.0) -> np.ndarray:
 
 
 def blur2d(image: np.ndarray, kernel: np.ndarray) -> np.ndarray:
-    """Separable same-size blur with edge padding; ``image`` (H, W)."""
+    """Separable same-size blur with edge padding over the last two axes; ``image`` (..., H, W)."""
     r = len(kernel) // 2
-    padded = np.pad(image, r, mode="edge")
-    h, w = image.shape
-    rows = sum(kernel[i] * padded[:, i:i + w] for i in range(len(kernel)))
-    return sum(kernel[i] * rows[i:i + h, :] for i in range(len(kernel)))
+    padded = np.pad(image, [(0, 0)] * (image.ndim - 2) + [(r, r), (r, r)], mode="edge")
+    h, w = image.shape[-2:]
+    rows = sum(kernel[i] * padded[..., i:i + w] for i in range(len(kernel)))
+    return sum(kernel[i] * rows[..., i:i + h, :] for i in range(len(kernel)))
 
 
 class Camera:
@@ -201,6 +201,10 @@ class Sonar:
 
     def observe(self, data: mujoco.MjData, rng: np.random.Generator) -> np.ndarray:
         """Polar intensity image float32 (beams, bins) in [0, 1]."""
+        return self.add_noise(self.echoes(data)[None], rng)[0]
+
+    def echoes(self, data: mujoco.MjData) -> np.ndarray:
+        """The noise-free echo image float32 (beams, bins) before noise, blur and gain."""
         cfg = self.config
         dist, geom, normal, dirs = self.cast(data)
         hit = (dist >= cfg.sonar_min_range) & (dist < cfg.sonar_max_range) & (geom >= 0)
@@ -209,12 +213,20 @@ class Sonar:
         bins = ((dist - cfg.sonar_min_range) / self.bin_width).astype(np.int64)
         flat = self._beam_of_ray[hit] * cfg.sonar_bins + bins[hit]
         image = np.bincount(flat, weights=intensity[hit], minlength=cfg.sonar_beams * cfg.sonar_bins)
-        image = image.reshape(cfg.sonar_beams, cfg.sonar_bins).astype(np.float32) * (1 / cfg.sonar_full_bin_rays)
+        return image.reshape(cfg.sonar_beams, cfg.sonar_bins).astype(np.float32) * (1 / cfg.sonar_full_bin_rays)
+
+    def add_noise(self, echoes: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Noise, blur, gain and clamp on echo images (N, beams, bins) that share one step's
+        noise draw ``rng`` (e.g. the oracle's candidate worlds at t+K: the live sonar of that step
+        would draw exactly this noise); each image equals what ``observe`` makes of it."""
+        cfg = self.config
+        shape = echoes.shape[1:]
+        image = np.array(echoes, dtype=np.float32)  # a float32 copy, scaled in place as before
         image *= rng.normal(1.0, cfg.sonar_noise_multiplicative, size=(cfg.sonar_beams, 1))
-        speckle = table_noise(rng, UNIT_MEAN_RAYLEIGH_TABLE, image.shape)
+        speckle = table_noise(rng, UNIT_MEAN_RAYLEIGH_TABLE, shape)
         image *= (1 - cfg.sonar_speckle) + cfg.sonar_speckle * speckle
         image = blur2d(image, self._kernel) * cfg.sonar_gain
-        image += (cfg.sonar_gain * cfg.sonar_noise_additive) * table_noise(rng, STANDARD_NORMAL_TABLE, image.shape)
+        image += (cfg.sonar_gain * cfg.sonar_noise_additive) * table_noise(rng, STANDARD_NORMAL_TABLE, shape)
         return np.clip(image, 0.0, 1.0).astype(np.float32)
 
     def bin_of_range(self, r: float) -> int:

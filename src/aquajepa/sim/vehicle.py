@@ -6,7 +6,15 @@ Sources
 - Rigid body, added mass, damping, volume: von Benzon et al. 2022, "An Open-Source Benchmark
   Simulator: Control of a BlueROV2 Underwater Robot", J. Mar. Sci. Eng. 10:1898, Table A1.
 - Thruster positions: same source (arm lengths); vectored horizontal thrusters at 45 degrees.
-- T200 thrust limits: Blue Robotics T200 data at 16 V (about 51.5 N forward, 40.2 N reverse).
+- Thrusters, two documented models (``VehicleParams.thruster_model``):
+  ``"stonefish"`` (default: the paper's simulated vehicle) is Stonefish's ``Thruster::Update``
+  (GitHub patrykcieslak/stonefish, Library/src/actuators/Thruster.cpp): the command is a
+  rotor-speed setpoint (n = u x max_rpm / 60 rev/s), thrust 2 rho A (k1 w^2 + k2 w D n +
+  k3 D^2 n^2) with A = pi D^2 / 4, k1 = k2 = -0.3, k3 = 2 kT / pi and w the inflow (thruster
+  velocity through the water along its axis), with the public Stonefish BlueROV2's thruster
+  specs (GitHub bvibhav/stonefish_bluerov2, scenarios/bluerov2.scn: kT 0.167, max_rpm 3250,
+  D 0.076 m): 16.8 N at full setpoint and zero inflow, 3.4 N at 0.45. ``"t200"`` is the
+  thruster as sold: Blue Robotics T200 data at 16 V (about 51.5 N forward, 40.2 N reverse).
 - Hull size: BlueROV2 Heavy 457 x 575 x 254 mm (Blue Robotics).
 """
 
@@ -22,6 +30,18 @@ G = 9.81  # m/s^2
 # Thruster order used everywhere (command index -> thruster).
 THRUSTER_NAMES: tuple[str, ...] = ("H-FR", "H-FL", "H-RR", "H-RL", "V-FR", "V-FL", "V-RR", "V-RL")
 HORIZONTAL = (0, 1, 2, 3)
+# Damping sets (linear (6,), quadratic (6,)), N s/m, N s^2/m^2 (N m s/rad, N m s^2/rad^2).
+# von Benzon et al. 2022, Table A1 (BlueROV2 Heavy).
+VON_BENZON_DAMPING = ((13.7, 0.0, 33.0, 0.0, 0.8, 0.0), (141.0, 217.0, 190.0, 1.19, 0.47, 1.50))
+# Wu 2018 (Flinders University thesis, BlueROV2 identification) in the horizontal plane: surge
+# and sway (linear 4.03, 6.22; quadratic 18.18, 21.66). Heave and rotations stay von Benzon's:
+# Wu's lighter heave (5.18, 36.99) would let the +2.3 N net buoyancy lift the idle vehicle at
+# 0.19 m/s instead of 0.053 m/s, a change no calibration lever asks for.
+HORIZONTAL_WU2018_DAMPING = ((4.03, 6.22, 33.0, 0.0, 0.8, 0.0), (18.18, 21.66, 190.0, 1.19, 0.47, 1.50))
+THRUSTER_MODELS = ("stonefish", "t200")
+# Stonefish Thruster.cpp: thrust coefficient's dependence on the advance ratio.
+STONEFISH_K1 = -0.3
+STONEFISH_K2 = -0.3
 VERTICAL = (4, 5, 6, 7)
 
 
@@ -36,11 +56,19 @@ class VehicleParams:
     center_of_buoyancy: tuple[float, float, float] = (0.0, 0.0, 0.01)  # m above the CoG
     # Added mass (X_udot, Y_vdot, Z_wdot, K_pdot, M_qdot, N_rdot), kg and kg m^2.
     added_mass: tuple[float, ...] = (6.36, 7.12, 18.68, 0.189, 0.135, 0.222)
-    # Linear damping (X_u, Y_v, Z_w, K_p, M_q, N_r), N s/m and N m s/rad.
-    linear_damping: tuple[float, ...] = (13.7, 0.0, 33.0, 0.0, 0.8, 0.0)
-    # Quadratic damping (X_u|u|, ...), N s^2/m^2 and N m s^2/rad^2.
-    quadratic_damping: tuple[float, ...] = (141.0, 217.0, 190.0, 1.19, 0.47, 1.50)
+    # Linear damping (X_u, Y_v, Z_w, K_p, M_q, N_r), N s/m and N m s/rad, and quadratic damping
+    # (X_u|u|, ...), N s^2/m^2 and N m s^2/rad^2: Wu 2018's surge and sway terms, von Benzon's
+    # heave and rotations (HORIZONTAL_WU2018_DAMPING; docs/benchmark-calibration.md says why).
+    linear_damping: tuple[float, ...] = (4.03, 6.22, 33.0, 0.0, 0.8, 0.0)
+    quadratic_damping: tuple[float, ...] = (18.18, 21.66, 190.0, 1.19, 0.47, 1.50)
     hull_half_size: tuple[float, float, float] = (0.2285, 0.2875, 0.127)  # m
+    # "stonefish" (the paper's simulated thruster, inflow-dependent) or "t200" (as sold); see the
+    # module docstring and docs/benchmark-calibration.md.
+    thruster_model: str = "stonefish"
+    propeller_diameter: float = 0.076  # m, Stonefish BlueROV2 scenario
+    thrust_coefficient: float = 0.167  # kT, same
+    max_rpm: float = 3250.0  # rotor speed at setpoint 1, same
+    # T200 curve (thruster_model "t200").
     max_forward_thrust: float = 51.5  # N per thruster at u = +1
     max_reverse_thrust: float = 40.2  # N per thruster at u = -1
     thrust_deadband: float = 0.02  # |u| below this gives no thrust (ESC deadband)
@@ -56,6 +84,10 @@ class VehicleParams:
     sonar_position: tuple[float, float, float] = (0.22, 0.0, -0.06)
     dvl_position: tuple[float, float, float] = (-0.05, 0.0, -0.12)
     extra: dict = field(default_factory=dict, compare=False, repr=False)
+
+    def __post_init__(self) -> None:
+        if self.thruster_model not in THRUSTER_MODELS:
+            raise ValueError(f"thruster_model: must be one of {THRUSTER_MODELS}, got {self.thruster_model!r}")
 
     @property
     def weight(self) -> float:
@@ -83,6 +115,9 @@ class VehicleParams:
 
 
 BLUEROV2_HEAVY = VehicleParams()
+# The vehicle with the T200 thrusters as sold (the curve this package used before the calibration).
+BLUEROV2_HEAVY_T200 = VehicleParams(thruster_model="t200", linear_damping=VON_BENZON_DAMPING[0],
+                                    quadratic_damping=VON_BENZON_DAMPING[1])
 
 
 def thruster_geometry(params: VehicleParams = BLUEROV2_HEAVY) -> tuple[np.ndarray, np.ndarray]:
@@ -116,12 +151,18 @@ def allocation_matrix(params: VehicleParams = BLUEROV2_HEAVY) -> np.ndarray:
 
 
 def thrust_curve(command: np.ndarray, params: VehicleParams = BLUEROV2_HEAVY) -> np.ndarray:
-    """Thrust in N for normalized commands in [-1, 1] (any shape): asymmetric T200-like curve.
+    """Thrust in N for normalized commands in [-1, 1] (any shape) at zero inflow.
+
+    Stonefish model: ``rho kT D^4 n |n|`` with ``n = u max_rpm / 60`` (the inflow terms vanish).
+    T200 model: asymmetric T200-like curve.
 
     ``T(u) = T_max,sign * (a s + (1 - a) s^2)`` with ``s = (|u| - deadband) / (1 - deadband)``,
     ``T_max,+ = 51.5 N``, ``T_max,- = 40.2 N``; monotonic and continuous, zero inside the deadband.
     """
     u = np.asarray(command, dtype=float)
+    if params.thruster_model == "stonefish":
+        n = u * params.max_rpm / 60.0
+        return params.water_density * params.thrust_coefficient * params.propeller_diameter ** 4 * n * np.abs(n)
     s = np.clip((np.abs(u) - params.thrust_deadband) / (1.0 - params.thrust_deadband), 0.0, 1.0)
     a = params.thrust_linear_fraction
     shape = a * s + (1.0 - a) * s * s
@@ -148,8 +189,56 @@ def wrench_to_command(wrench: np.ndarray, params: VehicleParams = BLUEROV2_HEAVY
 
 
 def thrust_wrench(command: np.ndarray, efficiency: np.ndarray, params: VehicleParams = BLUEROV2_HEAVY) -> np.ndarray:
-    """Body wrench (6,) N and N m produced by commands (8,) with per-thruster efficiency (8,)."""
+    """Body wrench (6,) N and N m produced by commands (8,) with per-thruster efficiency (8,), at zero inflow."""
     return allocation_matrix(params) @ (thrust_curve(command, params) * np.asarray(efficiency))
+
+
+class ThrusterDrive:
+    """The eight thrusters held at one command for a control step: body wrench per physics substep.
+
+    T200 model: a constant wrench (``thrust_wrench``). Stonefish model: the thrust of thruster i
+    falls with its inflow ``w_i``, the velocity of its mount through the water along its axis.
+    ``w_i = a_i . nu`` with ``a_i`` the allocation column of thruster i (``d_i`` and ``r_i x d_i``)
+    and ``nu`` the body velocity relative to the water (6): the same column that maps its thrust
+    into the body wrench. The rotor is taken at its setpoint speed (Stonefish tracks it with a PI
+    loop; its lag is not modelled, docs/benchmark-calibration.md). Pure Python floats: called
+    5 times per 10 Hz step, like ``Hydrodynamics.wrench``.
+    """
+
+    def __init__(self, command: np.ndarray, efficiency: np.ndarray, params: VehicleParams = BLUEROV2_HEAVY) -> None:
+        self.inflow_dependent = params.thruster_model == "stonefish"
+        if not self.inflow_dependent:
+            self.fixed = thrust_wrench(command, efficiency, params).tolist()
+            return
+        d = params.propeller_diameter
+        area = math.pi * d * d / 4.0
+        k3 = 2.0 * params.thrust_coefficient / math.pi
+        # Per running thruster: its allocation column as (axis, value) pairs without the zeros
+        # (3 of 6 for this geometry) and (2 rho A eff, k2 D n, k3 D^2 n^2, sign of n). A stopped
+        # rotor gives no thrust (Stonefish would add -0.3 w^2 of propeller drag; not modelled).
+        self.running = []
+        for column, u, eff in zip(allocation_matrix(params).T.tolist(), np.asarray(command, dtype=float).tolist(),
+                                  np.asarray(efficiency, dtype=float).tolist(), strict=True):
+            n = u * params.max_rpm / 60.0
+            if n == 0.0:
+                continue
+            sparse = tuple((j, a) for j, a in enumerate(column) if abs(a) > 1e-12)
+            self.running.append((sparse, 2.0 * params.water_density * area * eff, STONEFISH_K2 * d * n,
+                                 k3 * d * d * n * n, 1.0 if n >= 0.0 else -1.0))
+
+    def body_wrench(self, nu) -> list[float]:
+        """(6,) N and N m for the body velocity relative to the water ``nu`` (6: linear, angular)."""
+        if not self.inflow_dependent:
+            return self.fixed
+        out = [0.0] * 6
+        for sparse, scale, k2dn, k3d2n2, sign in self.running:
+            w = 0.0
+            for j, a in sparse:
+                w += a * nu[j]
+            thrust = sign * scale * (STONEFISH_K1 * w * w + k2dn * w + k3d2n2)
+            for j, a in sparse:
+                out[j] += thrust * a
+        return out
 
 
 class Hydrodynamics:
@@ -186,12 +275,16 @@ class Hydrodynamics:
         """World force and torque (each 3 floats) on the body at its CoM.
 
         ``qvel`` free-joint velocity (world linear, body angular), ``xmat`` body rotation
-        (9, row-major, body to world), ``current`` world water velocity (3), ``thrust_body`` (6).
+        (9, row-major, body to world), ``current`` world water velocity (3), ``thrust_body``: a
+        :class:`ThrusterDrive` (evaluated at this substep's velocity through the water) or a
+        fixed body wrench (6 floats).
         """
         r00, r01, r02, r10, r11, r12, r20, r21, r22 = xmat
         vx, vy, vz = qvel[0] - current[0], qvel[1] - current[1], qvel[2] - current[2]
         nu = (r00 * vx + r10 * vy + r20 * vz, r01 * vx + r11 * vy + r21 * vz,
               r02 * vx + r12 * vy + r22 * vz, qvel[3], qvel[4], qvel[5])
+        if isinstance(thrust_body, ThrusterDrive):
+            thrust_body = thrust_body.body_wrench(nu)
         # Restoring wrench g(eta) in the body frame: world up seen from the body is R's last row.
         net = self.net_buoyancy
         bx, by, bz = self.buoyancy_arm
