@@ -260,3 +260,27 @@ def test_image_free_controller_skips_rendering_without_changing_its_episodes(mod
                                    {models_dir / "aquajepa_base" / "seed11": load_checked_model(
                                        models_dir / "aquajepa_base" / "seed11", "aquajepa_base")}, basis)
     assert image_model.needs_images
+
+
+def test_the_execution_option_reaches_every_planner_and_the_study_manifest(tmp_path):
+    import json
+
+    from aquajepa.benchmark import runner, workers
+    from aquajepa.benchmark.studies import ControllerSpec
+    from aquajepa.control.candidates import PrimitiveBasis
+
+    model = WorldModel(get("state_only"), (16, 24), torch.zeros(15), torch.ones(15), seed=1)
+    built = workers.build_controller(ControllerSpec("state_only", -1, (tmp_path,), execution="first"),
+                                     {tmp_path: model}, PrimitiveBasis.from_allocation())
+    assert built.planner.execution == "first"
+    with pytest.raises(ValueError, match="execution must be one of sequence, first"):
+        runner.run_study(None, "ensemble", tmp_path / "x", methods=["reactive"], execution="last")
+    assert not (tmp_path / "x").exists()
+    scenario = next(s for s in factorial_scenarios(1) if s.scenario_id == "open_arc/j0.10/nominal/r0")
+    short = [replace(scenario, duration=0.5)]
+    runner.run_study(None, "ensemble", tmp_path / "first", scenarios=short, methods=["reactive"],
+                     image_size=(16, 24), progress=False, execution="first")
+    assert json.loads((tmp_path / "first" / "study.json").read_text())["execution"] == "first"
+    with pytest.raises(ValueError, match="holds a different run"):  # a resume never mixes the two
+        runner.run_study(None, "ensemble", tmp_path / "first", scenarios=short, methods=["reactive"],
+                         image_size=(16, 24), progress=False, execution="sequence")

@@ -27,20 +27,22 @@ import smoke_digests  # noqa: E402
 
 # The smoke preset's results by value (scripts/smoke_digests.py: decoded episode arrays, checkpoint
 # tensors, training metrics, prediction metrics, closed-loop tables without wall times, every
-# episode's trajectory, the overview scenes), recorded from the code before the restructuring of
-# issue 12 (main at RECORDED_FROM, run with PYTHONPATH at its src). The restructured package must
-# reproduce them bit for bit on this machine (two runs of the same code agree). A change that is
-# meant to change numbers records new digests here and says so in its commit.
-RECORDED_FROM = "43d8bee"
+# episode's trajectory, the overview scenes). First recorded from the code before the
+# restructuring of issue 12 (main at 43d8bee), which the restructured package reproduced bit for
+# bit (main at d15b440). A change that is meant to change numbers records new digests here
+# (`python scripts/smoke_digests.py`) and says so in its commit: re-recorded after the planner's
+# sequence execution (issue 14) and the benchmark's design and calibration (issue 13), which
+# change every closed-loop number and, through the vehicle, the data.
+RECORDED_FROM = "the planner-execution and calibration changes (issues 13, 14)"
 RECORDED_DIGESTS = {
-    "closed_loop/ensemble (1)": "768ef0f0b4779ffbb2be01f99ee1b9b71e1217729c058c5cfc2ec8b5854526e8",
-    "closed_loop/seedwise (1)": "6245b3403891b53373ed830ba90fac22ae17c6398fe5e2f6aebfdd467d8a2291",
-    "data (114)": "f68a5e3be0a4c0923a42b2b6de4919b8648783a0781491fb292e21d1d7b7161a",
-    "episodes (20)": "db6e6e3f8f0a996da995913b358ec6b3f76c6b324b5b259509327ad17f1fadb7",
-    "overviews (2)": "ead19a32fd07e4dc5c8bdb6794454460a9b37a8425a0efe9aa6ab5cae571e20b",
-    "prediction (1)": "57d8a2346b961699ff1e441e3e9b2e6c8400a35a72d95f805675cc8edc52636a",
-    "training (3)": "f265f75e8a33f1fa9656e843697a37370d2a5deb284e4008020902c7864fb785",
-    "weights (3)": "815183852e039f0960470f89ab1524b59f12d531644cc821da8111f10b47ef42",
+    "closed_loop/ensemble (1)": "887ebed0ceb10f44eccad217fa6d92071a18858eb02b0f05099c49deab4c8f93",
+    "closed_loop/seedwise (1)": "e2800cbb410b397054b4aa1737d150751ce2ba62bfee166068fe45014b7357df",
+    "data (114)": "428de43e98e47c4c194427b1264807114101edb7ebbc33d186441cbab41c19f6",
+    "episodes (20)": "6b4756b3138cddbfe854cb28e35232d5d472d27a28457eba31d60932fe041722",
+    "overviews (2)": "831c0c06a495153e2bffefa7fc21af4d854ce4fbd326476f4119b81860f8c0a6",
+    "prediction (1)": "1a52c5617e8ef0bf106d17fa9e58a60501e4970b556a30909fc8c523eabc2e1e",
+    "training (3)": "cb504edc8eff75cebbc2685dddebbf746cb5468271bd70afc2e2acd8a0163c4a",
+    "weights (3)": "fc1decc9ac6366d37886047c0b3e0d4088a63bb3e704b982b58103a86e5f4228",
 }
 
 
@@ -105,7 +107,7 @@ def test_smoke_preset_end_to_end_report_manifest_and_cached_rerun(local_run):
 
 
 @pytest.mark.slow
-def test_smoke_results_equal_the_digests_recorded_before_the_restructuring(local_run):
+def test_smoke_results_equal_the_recorded_digests(local_run):
     items = smoke_digests.detail_digests(local_run)
     assert {name.split("/")[0] for name in items} == {
         "data", "weights", "training", "prediction", "closed_loop", "episodes", "overviews"}

@@ -31,6 +31,9 @@ def register(app: typer.Typer) -> None:
         workers: Annotated[int, typer.Option(
             "--workers", min=1, help="processes running controller batches in parallel")] = 1,
         seeds: Annotated[str, typer.Option("--seeds", help="training seeds, comma-separated")] = TRAINING_SEEDS_TEXT,
+        execution: Annotated[str, typer.Option(
+            "--execution", help="sequence: the chosen candidate's 5 commands run between replans; first: its "
+                                "first command held (the paper's text); docs/planner.md")] = "sequence",
         progress: Annotated[bool, typer.Option("--progress/--no-progress")] = True,
     ) -> None:
         """Run the paired closed-loop benchmark: every controller of a study on every scenario."""
@@ -44,7 +47,7 @@ def register(app: typer.Typer) -> None:
             seed_list = parse_seeds(seeds)
             table = run_study(models, study, out, replicates=replicates, image_size=size, seeds=seed_list,
                               batch_size=batch_size, progress=progress, torch_threads=threads,
-                              workers=workers)
+                              workers=workers, execution=execution)
         except ValueError as error:
             typer.echo(f"error: {error}", err=True)
             raise typer.Exit(2) from None

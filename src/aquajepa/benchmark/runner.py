@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -39,7 +40,7 @@ def run_study(models_dir: str | Path | None, study: str, out_dir: str | Path, re
               image_size: tuple[int, int] | None = None, scenarios: Sequence | None = None,
               methods: Sequence[str] | None = None, seeds: Sequence[int] = TRAINING_SEEDS,
               batch_size: int | None = None, progress: bool = True, torch_threads: int | None = None,
-              workers: int = 1):
+              workers: int = 1, execution: str = "sequence"):
     """Run (or resume) a closed-loop study and return its episode table (pandas DataFrame).
 
     Args:
@@ -59,6 +60,10 @@ def run_study(models_dir: str | Path | None, study: str, out_dir: str | Path, re
         workers: processes running (controller, batch) units in parallel (spawned, each with its own
             simulator and models). A unit's rows do not depend on which process ran it, so the
             results equal a serial run with the same ``batch_size`` and torch threads per process.
+        execution: how every planner runs its chosen candidate until the next replan:
+            ``"sequence"`` (its K commands, the default) or ``"first"`` (the paper's text: its first
+            command held); docs/planner.md "What runs between replans". Part of ``study.json``,
+            so a resume never mixes the two.
 
     Bad input (unknown study or method, missing models dir/checkpoints, a checkpoint that cannot
     drive the planner, a conflicting ``out_dir``) raises ValueError before anything is written.
@@ -66,9 +71,12 @@ def run_study(models_dir: str | Path | None, study: str, out_dir: str | Path, re
     import torch
 
     from aquajepa.control.candidates import PrimitiveBasis
+    from aquajepa.control.planner import EXECUTIONS
     from aquajepa.sim import SensorConfig, factorial_scenarios
 
-    specs = study_controllers(models_dir, study, seeds, methods)
+    if execution not in EXECUTIONS:
+        raise ValueError(f"execution must be one of {', '.join(EXECUTIONS)}, got {execution!r}")
+    specs = [replace(spec, execution=execution) for spec in study_controllers(models_dir, study, seeds, methods)]
     if batch_size is not None and batch_size < 1:
         raise ValueError(f"batch_size must be >= 1, got {batch_size}")
     if int(workers) < 1:
@@ -88,7 +96,7 @@ def run_study(models_dir: str | Path | None, study: str, out_dir: str | Path, re
         image_size = sizes.pop() if len(sizes) == 1 else DEFAULT_IMAGE_SIZE
     image_size = (int(image_size[0]), int(image_size[1]))
     out_dir = Path(out_dir)
-    manifest = {"study": study, "image_size": list(image_size), "scenario_ids": ids}
+    manifest = {"study": study, "image_size": list(image_size), "scenario_ids": ids, "execution": execution}
     _check_manifest(out_dir, manifest)
     store = ShardStore(out_dir)
     fingerprints = {spec: controller_fingerprint(spec) for spec in specs}

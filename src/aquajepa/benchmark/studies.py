@@ -24,11 +24,13 @@ ENSEMBLE_SEED = -1  # the seed column of ensembles and the reactive controller
 
 @dataclass(frozen=True)
 class ControllerSpec:
-    """One closed-loop controller of a study: a method with its checkpoints (none for reactive)."""
+    """One closed-loop controller of a study: a method with its checkpoints (none for reactive) and
+    how its planner runs a chosen candidate (``execution``, see ``control.planner.select_sequence``)."""
 
     method: str
     seed: int
     checkpoints: tuple[Path, ...] = ()
+    execution: str = "sequence"
 
     @property
     def label(self) -> str:

@@ -20,7 +20,8 @@ def build_controller(spec: ControllerSpec, models: dict[Path, Any], basis) -> Co
 
     if spec.method == REACTIVE:
         return ReactiveController(basis)
-    return PlannerController(EnsemblePredictor([models[c] for c in spec.checkpoints]), basis)
+    return PlannerController(EnsemblePredictor([models[c] for c in spec.checkpoints]), basis,
+                             execution=spec.execution)
 
 
 def run_and_store_batch(controller: Controller, spec: ControllerSpec, batch: Sequence, sensors, store: ShardStore,

@@ -107,6 +107,9 @@ class ClosedLoopConfig(_Section):
     layouts: Annotated[list[str], Field(min_length=1)] = list(EVALUATION_LAYOUTS)
     jerlov: Annotated[list[Annotated[float, Field(ge=0, le=1)]], Field(min_length=1)] = [0.10, 0.15, 0.20, 0.25]
     regimes: Annotated[list[Literal["nominal", "shifted"]], Field(min_length=1)] = ["nominal", "shifted"]
+    # How planners run a chosen candidate between replans (docs/planner.md): the whole sequence,
+    # or its first command held as the paper's text says.
+    execution: Literal["sequence", "first"] = "sequence"
     # Each (study, controller[, seed]) is split into this many scenario shards, each one task.
     scenario_shards: PositiveInt = 1
     resources: Resources = Resources()

@@ -142,7 +142,8 @@ def build_jobs(preset: Preset, functions: Mapping[str, str] | None = None) -> li
                                 "replicates": closed.replicates, "duration": closed.duration,
                                 "layouts": list(closed.layouts), "jerlov": list(closed.jerlov),
                                 "regimes": list(closed.regimes), "shard": shard,
-                                "shards": closed.scenario_shards, "image_size": image_size},
+                                "shards": closed.scenario_shards, "image_size": image_size,
+                                "execution": closed.execution},
                         deps={f"{controller}/seed{s}": train_job_name(controller, s) for s in seeds},
                         resources=_resources(closed.resources), resumable=True, code=code["closed_loop"],
                         priority=1 if controller == REACTIVE else 2))  # the longest jobs after training
@@ -299,7 +300,7 @@ def closed_loop(task: TaskContext) -> dict[str, Any]:
     frame = run_study(link_models(task, task.out_dir / "models"), p["study"], task.out_dir / STUDY_DIR,
                       image_size=tuple(p["image_size"]), scenarios=select_scenarios(p),
                       methods=[p["controller"]], seeds=p["seeds"] or TRAINING_SEEDS, progress=False,
-                      torch_threads=_threads(task))
+                      torch_threads=_threads(task), execution=p["execution"])
     frame.to_parquet(task.out_dir / RECORDS_TABLE, index=False)
     return {"rows": len(frame)}
 
