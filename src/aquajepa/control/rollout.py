@@ -1,7 +1,8 @@
 """The closed-loop rollout: controllers driving lockstep simulator batches (SPEC section 7).
 
-A :class:`Controller` turns observations into thruster commands at every 2 Hz replan; the
-commands are held for ``REPLAN_EVERY`` steps in between. :func:`run_episodes` drives one
+A :class:`Controller` turns observations into thruster commands at every 2 Hz replan: the
+K = ``REPLAN_EVERY`` commands that run until the next one (the planner's chosen sequence, or one
+command held). :func:`run_episodes` drives one
 controller through a batch of scenarios in one :class:`~aquajepa.sim.BatchedUnderwaterEnv`, so
 model inference is batched across episodes, and returns each episode's metrics and trajectory.
 The two controllers of the benchmark are :class:`PlannerController` (the shared planner around a
@@ -64,26 +65,31 @@ def zero_invalid_dvl(proprio: np.ndarray, dvl_valid: np.ndarray) -> np.ndarray:
 
 
 def episode_metrics(distance: np.ndarray, clearance: np.ndarray, collision: np.ndarray,
-                    commands: np.ndarray) -> dict[str, Any]:
+                    commands: np.ndarray, seabed_contact: np.ndarray | None = None) -> dict[str, Any]:
     """Closed-loop outcomes of one episode.
 
     Args:
         distance: (T,) goal error (m, 3-D) after each of the T steps.
         clearance: (T + 1,) hull-to-obstacle clearance (m) at reset and after each step.
-        collision: (T,) bool contact during each step.
+        collision: (T,) bool obstacle contact during each step.
         commands: (T, 8) executed commands.
+        seabed_contact: (T,) bool seabed contact during each step (reported, not a failure).
 
     Returns:
-        success (final error <= ``SUCCESS_RADIUS``), final_error, mean_error (over the T post-step
-        samples), collision (any), min_clearance, command_tv (sum over t >= 1 of |u_t - u_{t-1}|_1).
+        success (final error <= ``SUCCESS_RADIUS`` and no obstacle contact: a collision ends the episode as a
+        failure whatever the distance), final_error, mean_error (over the T post-step samples),
+        collision (any obstacle contact), seabed_contact (any), min_clearance, command_tv (sum
+        over t >= 1 of |u_t - u_{t-1}|_1).
     """
     distance = np.asarray(distance, dtype=np.float64)
     final = float(distance[-1])
+    collided = bool(np.any(collision))
     return {
-        "success": bool(final <= SUCCESS_RADIUS),
+        "success": bool(final <= SUCCESS_RADIUS and not collided),
         "final_error": final,
         "mean_error": float(distance.mean()),
-        "collision": bool(np.any(collision)),
+        "collision": collided,
+        "seabed_contact": bool(np.any(seabed_contact)) if seabed_contact is not None else False,
         "min_clearance": float(np.min(clearance)),
         "command_tv": float(np.abs(np.diff(np.asarray(commands, dtype=np.float64), axis=0)).sum()),
     }
@@ -106,8 +112,9 @@ class Controller(Protocol):
     them. ``reset(batch)`` forgets everything before a new batch of ``batch`` episodes.
     ``act(obs, goal_body, dvl_valid)`` gets the stacked observations (DVL already zeroed where
     invalid; camera and sonar absent only when ``needs_images`` is False), the goal displacement
-    in the body frame (N, 3) m and the DVL lock (N,) bool, and returns the commands (N, 8) in
-    [-1, 1] to hold until the next replan and the chosen candidate index (N,) (-1 if none).
+    in the body frame (N, 3) m and the DVL lock (N,) bool, and returns the commands in [-1, 1]
+    for the K = ``REPLAN_EVERY`` steps until the next replan, (N, K, 8) (or (N, 8), held for the
+    K steps), and the chosen candidate index (N,) (-1 if none).
     """
 
     @property
@@ -122,9 +129,10 @@ class Controller(Protocol):
 class PlannerController:
     """The shared planner driven by a predictor (one model, an ensemble or an oracle)."""
 
-    def __init__(self, predictor: Predictor, basis: PrimitiveBasis, use_residual: bool = True) -> None:
+    def __init__(self, predictor: Predictor, basis: PrimitiveBasis, use_residual: bool = True,
+                 execution: str = "sequence") -> None:
         self.predictor = predictor
-        self.planner = RecedingHorizonPlanner(predictor, basis, use_residual=use_residual)
+        self.planner = RecedingHorizonPlanner(predictor, basis, use_residual=use_residual, execution=execution)
 
     @property
     def needs_images(self) -> bool:
@@ -138,7 +146,7 @@ class PlannerController:
 
     def act(self, obs: dict[str, np.ndarray], goal_body: np.ndarray, dvl_valid: np.ndarray
             ) -> tuple[np.ndarray, np.ndarray]:
-        """(N, 8) commands and (N,) chosen candidate index from the observations at a replan.
+        """(N, K, 8) commands for the next K steps and (N,) chosen candidate index at a replan.
 
         ``obs`` may lack camera and sonar only when no member reads them (``needs_images``
         False); blank images of the model size are passed instead.
@@ -217,6 +225,21 @@ def load_checked_model(checkpoint: Path, method: str):
 
 
 # ------------------------------------------------------------------------------ the lockstep loop
+def executable_plan(commands: np.ndarray, n: int) -> np.ndarray:
+    """A controller's answer at a replan as the (N, REPLAN_EVERY, 8) commands of the next 0.5 s.
+
+    (N, 8) is held for the interval; (N, K, 8) must have K = REPLAN_EVERY (the planner's horizon
+    spans exactly one replan interval). ValueError otherwise.
+    """
+    commands = np.asarray(commands, dtype=np.float64)
+    if commands.shape == (n, ACTION_DIM):
+        return np.repeat(commands[:, None, :], REPLAN_EVERY, axis=1)
+    if commands.shape != (n, REPLAN_EVERY, ACTION_DIM):
+        raise ValueError(f"a controller must return ({n}, {ACTION_DIM}) or ({n}, {REPLAN_EVERY}, {ACTION_DIM}) "
+                         f"commands, got {commands.shape}")
+    return commands
+
+
 @dataclass
 class EpisodeResult:
     """Metrics and trajectory of one finished episode."""
@@ -231,8 +254,9 @@ def run_episodes(controller: Controller, scenarios: Sequence, sensors, on_step: 
                  skip_unused_images: bool = False) -> list[EpisodeResult]:
     """Drive ``controller`` through ``scenarios`` (equal durations) in one lockstep batch.
 
-    Replans every ``REPLAN_EVERY`` steps (2 Hz) on full observations and holds the command in
-    between, where camera and sonar are not rendered. With ``skip_unused_images`` (the study
+    Replans every ``REPLAN_EVERY`` steps (2 Hz) on full observations and runs the K commands the
+    controller returned (:func:`executable_plan`) until the next replan; camera and sonar are not
+    rendered in between. With ``skip_unused_images`` (the study
     runner), a controller whose ``needs_images`` is False (the state-only ensemble) never has them
     rendered after the reset (whose observation is the pairing witness); its episodes are
     unchanged, since no member reads them. ``wall_time`` is the batch's wall time divided by N.
@@ -262,18 +286,19 @@ def run_episodes(controller: Controller, scenarios: Sequence, sensors, on_step: 
         clearance = [np.asarray(info["min_clearance"], np.float64)]
         dvl_valid = [np.asarray(info["dvl_valid"], bool)]
         times = [np.asarray(info["time"], np.float64)]
-        distance, collision, commands_log, replans, chosen = [], [], [], [], []
+        distance, collision, seabed, commands_log, replans, chosen = [], [], [], [], [], []
         done = np.zeros(n, dtype=bool)
-        commands = np.zeros((n, ACTION_DIM))
+        plan = np.zeros((n, REPLAN_EVERY, ACTION_DIM))
         for t in range(steps):
             if t % REPLAN_EVERY == 0:
                 valid = np.asarray(info["dvl_valid"], bool)
                 goal_body = goal_in_body(info["goal"], info["position"], info["quaternion"])
                 seen = {**obs, "proprio": zero_invalid_dvl(obs["proprio"], valid)}
-                commands, best = controller.act(seen, goal_body, valid)
-                commands = np.where(done[:, None], 0.0, commands)  # finished episodes idle
+                plan, best = controller.act(seen, goal_body, valid)
+                plan = np.where(done[:, None, None], 0.0, executable_plan(plan, n))  # finished episodes idle
                 replans.append(t)
                 chosen.append(best)
+            commands = np.where(done[:, None], 0.0, plan[:, t % REPLAN_EVERY])  # ended episodes idle
             observe = render_images and (t + 1) % REPLAN_EVERY == 0 and t + 1 < steps
             obs, _, terminated, truncated, info = env.step(commands, observe=observe)
             commands_log.append(commands.copy())
@@ -283,8 +308,13 @@ def run_episodes(controller: Controller, scenarios: Sequence, sensors, on_step: 
             dvl_valid.append(np.asarray(info["dvl_valid"], bool))
             times.append(np.asarray(info["time"], np.float64))
             distance.append(np.asarray(info["distance_to_goal"], np.float64))
-            collision.append(np.asarray(info["collision"], bool))
-            done |= np.asarray(terminated, bool) | np.asarray(truncated, bool)
+            # The collision rule (docs/benchmark-calibration.md): an obstacle contact terminates
+            # the episode (a failure); the vehicle then idles (zero commands) to the end of the
+            # lockstep batch. Seabed contact is logged apart and ends nothing.
+            obstacle = np.asarray(info["obstacle_contact"], bool)
+            collision.append(obstacle)
+            seabed.append(np.asarray(info["seabed_contact"], bool))
+            done |= np.asarray(terminated, bool) | np.asarray(truncated, bool) | obstacle
             if on_step is not None:
                 on_step()
         goal = np.asarray(info["goal"], np.float64)
@@ -295,7 +325,7 @@ def run_episodes(controller: Controller, scenarios: Sequence, sensors, on_step: 
     wall = (time.perf_counter() - start) / n
     stacked = {name: np.stack(values, axis=1) for name, values in (
         ("position", position), ("quaternion", quaternion), ("clearance", clearance),
-        ("dvl_valid", dvl_valid), ("time", times), ("distance", distance), ("collision", collision),
+        ("dvl_valid", dvl_valid), ("time", times), ("distance", distance), ("collision", collision), ("seabed_contact", seabed),
         ("commands", commands_log), ("chosen_candidate", chosen))}
     results = []
     for i, scenario in enumerate(scenarios):
@@ -303,7 +333,7 @@ def run_episodes(controller: Controller, scenarios: Sequence, sensors, on_step: 
         trajectory.update(goal=goal[i], replan_steps=np.asarray(replans), initial_observation_digest=np.asarray(digests[i]),
                           scenario_json=np.asarray(json.dumps(scenario.to_dict())))
         metrics = episode_metrics(trajectory["distance"], trajectory["clearance"], trajectory["collision"],
-                                  trajectory["commands"])
+                                  trajectory["commands"], trajectory["seabed_contact"])
         metrics["wall_time"] = wall
         results.append(EpisodeResult(scenario, metrics, trajectory))
     return results
