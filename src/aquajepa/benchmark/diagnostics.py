@@ -38,7 +38,7 @@ import torch
 
 from aquajepa.control.candidates import PrimitiveBasis
 from aquajepa.control.reactive import ReactiveGains, reactive_command
-from aquajepa.control.rollout import PlannerController
+from aquajepa.control.rollout import PlannerController, ReactiveController
 
 # The reactive law without its senses: no DVL feedback, no sonar braking or sidestep. Its
 # feed-forward gain is NOMINAL_AMPLITUDE / VELOCITY_CAP = 0.75 command units per m/s.
@@ -54,16 +54,11 @@ def blind_command(basis: PrimitiveBasis, goal_body: torch.Tensor, gains: Reactiv
                             no_echo, gains)
 
 
-class BlindController:
-    """The floor of the benchmark: goal-seeking by the goal displacement alone (module docstring)."""
+class BlindController(ReactiveController):
+    """The floor of the benchmark: goal-seeking by the goal displacement alone (module docstring);
+    the reactive controller with its senses removed."""
 
     needs_images = False  # reads neither camera nor sonar
-
-    def __init__(self, basis: PrimitiveBasis) -> None:
-        self.basis = basis
-
-    def reset(self, batch: int) -> None:
-        del batch
 
     def act(self, obs: dict[str, np.ndarray], goal_body: np.ndarray, dvl_valid: np.ndarray
             ) -> tuple[np.ndarray, np.ndarray]:
@@ -83,7 +78,7 @@ class OraclePredictor:
     environment with the constructor or :meth:`bind` before the first call.
     """
 
-    image_size = None  # no model inputs: the planner need not render images for it
+    image_size: tuple[int, int] | None = None  # no model inputs: the planner need not render images for it
 
     def __init__(self, batched_env=None, sonar: bool = True) -> None:
         self.sonar = bool(sonar)
@@ -110,6 +105,7 @@ class OraclePredictor:
         from aquajepa.data.windows import sonar_profile
 
         dv, image = self._rollout(index, sequence, with_sonar=True)
+        assert image is not None  # with_sonar=True renders it
         return dv, sonar_profile(image)
 
     def _rollout(self, index: int, sequence: np.ndarray, with_sonar: bool,
@@ -170,7 +166,7 @@ class OraclePredictor:
                 # and gain run once over the stack (each image equals Sonar.observe of its world).
                 live = self.envs[b]
                 step = live.step_index + sequences.shape[2]
-                images = live.sonar.add_noise(np.stack([r[1] for r in rolled]),
+                images = live.sonar.add_noise(np.stack([r[1] for r in rolled if r[1] is not None]),
                                               noise_rng(live.scenario.seed, step, "sonar"))
                 profile[b] = sonar_profile(images)[inverse.reshape(-1)]
         return {"dv": torch.as_tensor(dv, dtype=torch.float32)[None],
