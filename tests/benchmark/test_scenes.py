@@ -78,3 +78,30 @@ def test_overview_scenarios_pick_replicate_zero_in_the_clearest_water():
            for regime in ("nominal", "shifted") for r in (1, 0)]
     assert overview_scenarios(ids) == ["north_slalom/j0.10/nominal/r0", "north_slalom/j0.10/shifted/r0",
                                        "open_arc/j0.10/nominal/r0", "open_arc/j0.10/shifted/r0"]
+
+
+def test_walls_are_drawn_as_walls_in_every_picture(corridor):
+    """The east corridor's walls (rotated boxes) reach the report's figure as boxes of their own
+    length, width and yaw, never as their enclosing circles (issue 13)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Circle, Rectangle
+
+    from aquajepa.evaluation.figures import _draw_obstacle
+
+    layout = build_layout(corridor.layout, corridor.seed)
+    walls = [o for o in layout.obstacles if o.kind == "box"]
+    assert len(walls) == 2 and all(abs(w.yaw) > 0 for w in walls)  # jittered: rotated boxes
+    for wall in walls:
+        shape = overview_obstacle(wall)
+        assert shape == {"center": [wall.x, wall.y], "size": [2 * wall.size[0], 2 * wall.size[1]], "yaw": wall.yaw}
+        figure, axes = plt.subplots()
+        _draw_obstacle(axes, json.loads(json.dumps(shape)))  # as read back from the overview file
+        (patch,) = axes.patches
+        assert isinstance(patch, Rectangle) and not isinstance(patch, Circle)
+        assert patch.get_width() == pytest.approx(2 * wall.size[0])
+        assert patch.get_height() == pytest.approx(2 * wall.size[1])
+        assert patch.get_angle() == pytest.approx(np.degrees(wall.yaw))
+        plt.close(figure)

@@ -11,7 +11,6 @@ controller's trajectory. How each picture draws a box obstacle is still its own 
 from __future__ import annotations
 
 import json
-import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -127,18 +126,14 @@ def overview_scenarios(scenario_ids: list[str]) -> list[str]:
     return sorted(chosen.values())
 
 
-def overview_obstacle(obstacle) -> list[float] | dict[str, list[float]]:
-    """An obstacle as the overview file stores it: a cylinder ``[x, y, radius]``; an axis-aligned box
-    ``{"center", "size": [extent x, extent y]}``; a rotated box as its enclosing circle (the
-    report's boxes carry no yaw in this format)."""
+def overview_obstacle(obstacle) -> list[float] | dict[str, Any]:
+    """An obstacle as every trajectory picture draws it (world ENU, m): a cylinder
+    ``[x, y, radius]``; a box ``{"center": [x, y], "size": [length, width], "yaw": rad}`` (its own
+    length along its yaw, CCW), so a rotated wall is drawn as the wall it is."""
     if obstacle.kind == "cylinder":
         return [obstacle.x, obstacle.y, obstacle.size[0]]
     half_length, half_width = obstacle.size[:2]
-    if abs(math.sin(2 * obstacle.yaw)) > 1e-3:  # not axis-aligned: drawn as its enclosing circle
-        return [obstacle.x, obstacle.y, math.hypot(half_length, half_width)]
-    if abs(math.cos(obstacle.yaw)) < 0.5:
-        half_length, half_width = half_width, half_length
-    return {"center": [obstacle.x, obstacle.y], "size": [2 * half_length, 2 * half_width]}
+    return {"center": [obstacle.x, obstacle.y], "size": [2 * half_length, 2 * half_width], "yaw": obstacle.yaw}
 
 
 def scene_overview(scene: Scene, stride: int = 5) -> dict[str, Any]:

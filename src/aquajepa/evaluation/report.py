@@ -57,7 +57,7 @@ import numpy as np
 import pandas as pd
 
 from aquajepa.atomic import atomic_write_text, make_temporary_dir
-from aquajepa.benchmark.scenes import episode_label, read_scene
+from aquajepa.benchmark.scenes import episode_label, overview_obstacle, read_scene
 from aquajepa.evaluation import figures, stats, tables
 from aquajepa.evaluation.report_paper import (
     PAPER_CITATION,
@@ -206,22 +206,13 @@ def _episode_trajectory_groups(run_dir: Path) -> dict[str, list[Path]]:
     return groups
 
 
-def _obstacle_shape(obstacle) -> dict:
-    """A simulator obstacle as :func:`figures.plot_trajectory_overview` draws it (world ENU, m)."""
-    if obstacle.kind == "cylinder":
-        return {"x": obstacle.x, "y": obstacle.y, "radius": obstacle.size[0]}
-    # box: size is (half length, half width)
-    return {"center": (obstacle.x, obstacle.y), "yaw": obstacle.yaw,
-            "size": (2 * obstacle.size[0], 2 * obstacle.size[1])}
-
-
 def load_episode_trajectories(paths: list[Path]) -> dict:
     """Per-episode trajectory files of one scenario (closed-loop stage format), read by the benchmark's
     scene reader, -> a scene dict as :func:`load_trajectory` returns; labels are ``method`` (seed -1)
     or ``method/seedS``."""
     scene = read_scene({episode_label(path): path for path in paths})
     return {"scenario_id": scene.scenario_id, "goal": scene.goal, "start": None, "goal_radius": scene.goal_radius,
-            "obstacles": [_obstacle_shape(o) for o in scene.obstacles], "trajectories": scene.positions()}
+            "obstacles": [overview_obstacle(o) for o in scene.obstacles], "trajectories": scene.positions()}
 
 
 def load_trajectory(path: Path) -> dict:
