@@ -356,3 +356,18 @@ def test_closed_loop_summary_counts():
     assert summary["n_episodes"] == 24
     assert summary["successes"] == records["success"].sum()
     assert summary["final_error_mean"] == pytest.approx(records["final_error"].mean())
+
+
+@pytest.mark.parametrize(("estimate", "low", "high", "paper", "expected"), [
+    (-0.19, -0.24, -0.14, -0.189, "reproduced"),       # same sign, interval excludes zero
+    (+0.12, +0.05, +0.20, -0.189, "contradicted"),     # opposite sign, interval excludes zero
+    (-0.02, -0.06, +0.03, -0.189, "inconclusive"),     # interval includes zero
+    (-0.02, -0.06, 0.0, -0.189, "inconclusive"),       # touching zero is not excluding it
+    (+0.03, +0.01, +0.05, 0.0, "inconclusive"),        # the paper claims no direction
+    (+1.05, float("nan"), float("nan"), +0.5, "not estimable"),  # fewer than two episodes per cell
+])
+def test_claim_verdict_rule(estimate, low, high, paper, expected):
+    from aquajepa.evaluation.stats import CLAIM_VERDICTS, claim_verdict
+
+    assert claim_verdict(estimate, low, high, paper) == expected
+    assert expected in CLAIM_VERDICTS

@@ -260,29 +260,22 @@ def _load_records(ctx: _Context, relative: Path, study: str) -> pd.DataFrame | N
 # --------------------------------------------------------------------------- sections
 
 
-def _verdict(low: float, high: float, lower_is_better: bool) -> str:
-    if np.isnan(low) or np.isnan(high):
-        return f"not estimable ({tables.NOT_ESTIMABLE})"
-    if low <= 0.0 <= high:
-        return "unresolved (CI includes 0)"
-    favours_base = high < 0 if lower_is_better else low > 0
-    return "favours base" if favours_base else "favours comparator"
-
-
 def _agreement_html(effects: pd.DataFrame, published: dict[str, dict[str, tuple]]) -> str:
-    """Per comparator and outcome: our interval's verdict next to the paper's."""
+    """Per comparator and outcome: our estimate with its interval, the paper's value and the
+    verdict of :func:`stats.claim_verdict` (reproduced / contradicted / inconclusive)."""
     rows = []
     for _, effect in effects.iterrows():
         paper = published.get(effect["comparator"], {}).get(effect["outcome"])
         if paper is None:
             continue
-        lower = effect["outcome"] != "success"
-        ours = _verdict(effect["ci_low"], effect["ci_high"], lower)
-        theirs = _verdict(paper[1], paper[2], lower)
+        verdict = stats.claim_verdict(effect["estimate"], effect["ci_low"], effect["ci_high"], paper[0])
+        interval = (tables.NOT_ESTIMABLE if verdict == "not estimable"
+                    else f"[{tables.fmt(effect['ci_low'], signed=True)}, {tables.fmt(effect['ci_high'], signed=True)}]")
         rows.append({"Comparator": tables.method_label(effect["comparator"]),
                      "Outcome": effect["outcome"].replace("_", " "),
-                     "This run": f"{tables.fmt(effect['estimate'], signed=True)}: {ours}",
-                     "Paper": f"{paper[0]:+.3f}: {theirs}", "Same conclusion": "yes" if ours == theirs else "NO"})
+                     "This run": f"{tables.fmt(effect['estimate'], signed=True)} {interval}",
+                     "Paper": f"{paper[0]:+.3f} [{paper[1]:+.3f}, {paper[2]:+.3f}]",
+                     "Verdict": verdict if verdict != "not estimable" else f"not estimable ({tables.NOT_ESTIMABLE})"})
     if not rows:
         return ""
     return ('<div class="agreement"><h4>Does the reproduction reach the paper\'s conclusions?</h4>'

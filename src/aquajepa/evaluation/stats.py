@@ -236,6 +236,24 @@ def percentile_interval(replicates: np.ndarray, level: float = 0.95) -> np.ndarr
     return np.moveaxis(np.percentile(replicates, [tail, 100.0 - tail], axis=-1), 0, -1)
 
 
+CLAIM_VERDICTS = ("reproduced", "contradicted", "inconclusive", "not estimable")
+
+
+def claim_verdict(estimate: float, low: float, high: float, paper_value: float) -> str:
+    """The verdict on one of the paper's claims from our estimate and its interval (docs/evaluation.md).
+
+    ``reproduced``: our estimate has the paper's sign and the interval [low, high] excludes zero;
+    ``contradicted``: the opposite sign and the interval excludes zero; ``inconclusive``: the
+    interval includes zero (or the paper's value is zero); ``not estimable``: no interval (NaN
+    bounds, fewer than two episodes per cell). Computed, never typed.
+    """
+    if not all(np.isfinite(v) for v in (estimate, low, high)):
+        return "not estimable"
+    if low <= 0.0 <= high or paper_value == 0.0:
+        return "inconclusive"
+    return "reproduced" if np.sign(estimate) == np.sign(paper_value) else "contradicted"
+
+
 def win_tie_loss(differences: np.ndarray, lower_is_better: bool = True) -> tuple[int, int, int]:
     """Counts of base wins, exact ties and losses from paired differences (base minus comparator).
 
