@@ -14,7 +14,14 @@ import pytest
 from typer.testing import CliRunner
 
 from aquajepa.cli import app
-from aquajepa.evaluation.report import ReportInputError, load_trajectory, write_report
+from aquajepa.evaluation.report import (
+    ReportInputError,
+    format_duration,
+    format_timestamp,
+    load_trajectory,
+    run_status,
+    write_report,
+)
 from aquajepa.evaluation.report_synthetic import (
     SEEDWISE_METHODS,
     synthetic_closed_loop,
@@ -76,6 +83,57 @@ def test_report_has_every_table_figure_and_the_run_metadata(report):
     assert page.count('<div class="paper">') == len(TABLES) - 1  # all but stratified_paired_effects
     assert "91/120" in page and "0.617" in page and "tab:closed-loop" in page
     assert "Does the reproduction reach the paper" in page
+
+
+def test_claims_open_the_page_and_provenance_closes_it_folded(report):
+    page = report.read_text()
+    sections = re.findall(r'<section id="([^"]+)"', page)
+    assert sections[0] == "claims" and sections[-1] == "run" and len(sections) == 6
+    claims_html = page[page.index('<section id="claims">'):page.index('<section id="prediction">')]
+    assert all(f"<b>C{i}</b>" in claims_html for i in range(1, 7))
+    data = pd.read_csv(report.parent / "tables" / "claims.csv")
+    assert list(dict.fromkeys(data["claim"])) == [f"C{i}" for i in range(1, 7)]
+    # One replicate per cell: every closed-loop claim is not estimable, with its reason; the three
+    # seeds of the prediction metrics give the prediction claims intervals.
+    by_claim = data.groupby("claim")["claim_verdict"].first()
+    assert (by_claim[["C1", "C5", "C6"]] == "not estimable").all()
+    assert data.loc[data["claim"] == "C1", "reason"].str.contains("fewer than 2 episodes").all()
+    assert data.loc[data["claim"] == "C2", ["ci_low", "ci_high"]].notna().all().all()
+    assert by_claim["C2"] in ("reproduced", "contradicted", "inconclusive")
+    run_html = page[page.index('<section id="run">'):]
+    assert run_html.count('<details class="provenance">') == 1 and "<details open" not in page
+    assert "Report inputs" in run_html and "Report inputs" not in page[:page.index('<section id="run">')]
+
+
+def test_provenance_names_the_real_run_its_status_and_readable_times(tmp_path):
+    staged = tmp_path / "job" / ".stage" / "study-run"
+    (staged / "prediction").mkdir(parents=True)
+    synthetic_prediction_metrics(seeds=(11,)).to_parquet(staged / "prediction" / "metrics.parquet")
+    (staged / "manifest.json").write_text(json.dumps({
+        "preset": "smoke", "status": "running", "started": 1797315158.98, "finished": None,
+        "jobs": {"collect": {"stage": "collect", "status": "run"}, "train/a": {"stage": "train", "status": "cached"},
+                 "report": {"stage": "report", "status": "pending"}},
+        "stages": {"train": {"jobs": 1, "run": 0, "cached": 1, "failed": 0, "wall_s": 588.2, "task_s": 3725.0}},
+        "config": {"preset": "smoke"}, "versions": {"numpy": "2.4.6"}}))
+    real = tmp_path / "runs" / "study-run"
+    page = write_report(staged, n_draws=20, source_run_dir=real).read_text()
+    assert f"Run directory <code>{real}</code>" in page and str(staged) not in page
+    run_html = page[page.index('<section id="run">'):]
+    assert "2026-12-15T06:12:38Z" in run_html and "9 min 48 s" in run_html and "1 h 02 min" in run_html
+    assert ("running, report last: every job before the report finished (1 run, 1 cached, 1 pending)"
+            in run_html)
+    # Claims whose inputs are missing say so instead of vanishing.
+    assert page.count("the run has no ensemble closed-loop study") >= 4
+    assert "one training seed (11)" in page
+
+
+def test_readable_durations_timestamps_and_statuses():
+    assert [format_duration(s) for s in (4.21, 588.2, 3725.0, None)] == ["4.2 s", "9 min 48 s", "1 h 02 min", "—"]
+    assert format_timestamp(0) == "1970-01-01T00:00:00Z" and format_timestamp(None) == "—"
+    jobs = {"a": {"stage": "train", "status": "run"}, "b": {"stage": "train", "status": "failed"}}
+    assert run_status({"status": "failed", "jobs": jobs}) == "failed (1 run, 1 failed)"
+    assert run_status({"status": "running", "jobs": jobs}) == "running: an unfinished run (1 run, 1 failed)"
+    assert run_status({}) == "not recorded"
 
 
 def test_report_is_self_contained(report):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import shutil
 import signal
 import subprocess
@@ -94,6 +95,13 @@ def test_smoke_preset_end_to_end_report_manifest_and_cached_rerun(local_run):
     index = local_run / "report" / "index.html"
     page = index.read_text()
     assert "<img" in page and "Section missing" not in page
+    # The claims open the page (not estimable at one replicate per cell, yet rendered); provenance closes
+    # it, folded, naming the run directory itself rather than the report job's staging copy.
+    sections = re.findall(r'<section id="([^"]+)"', page)
+    assert sections[0] == "claims" and sections[-1] == "run"
+    assert all(f"<b>C{i}</b>" in page for i in range(1, 7)) and "not estimable" in page
+    assert f"Run directory <code>{local_run.resolve()}</code>" in page and ".stage" not in page
+    assert "running, report last: every job before the report finished" in page
     manifest = json.loads((local_run / "manifest.json").read_text())
     assert manifest["status"] == "complete"
     assert set(manifest["stages"]) == {"collect", "train", "prediction", "closed_loop", "report"}

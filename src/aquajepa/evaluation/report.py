@@ -1,12 +1,16 @@
 """One self-contained HTML report of a run: every table and figure next to the paper's numbers.
 
+The page opens with the paper's claims C1-C6 and their computed verdicts (:mod:`.claims`), then
+prediction, closed-loop, seed-wise and trajectory sections, and closes with the run's provenance
+(directory, status, times, stages, inputs, configuration, versions), folded.
+
 Run directory layout read (every input optional; a missing one turns its section into a clear
 "missing" note, and :func:`write_report` raises :class:`ReportInputError` only when none of the
 result inputs exists)::
 
     RUN_DIR/
-      manifest.json                      run configuration and versions (shown as found; keys
-                                         "config" and "versions" get their own blocks)
+      manifest.json                      run status, times, configuration and versions (pipeline
+                                         manifest, docs/pipeline.md; any JSON object is shown as found)
       closed_loop/ensemble.parquet       per-episode records, study "ensemble" (seed = -1)
       closed_loop/seedwise.parquet       per-episode records, study "seedwise" (seeds 11, 22, 33)
       prediction/metrics.parquet         one row per (method, seed, condition): velocity_mae,
@@ -58,7 +62,7 @@ import pandas as pd
 
 from aquajepa.atomic import atomic_write_text, make_temporary_dir
 from aquajepa.benchmark.scenes import episode_label, overview_obstacle, read_scene
-from aquajepa.evaluation import figures, stats, tables
+from aquajepa.evaluation import claims, figures, stats, tables
 from aquajepa.evaluation.report_paper import (
     PAPER_CITATION,
     PAPER_FIGURES,
@@ -98,6 +102,7 @@ class _Context:
     out_dir: Path
     n_draws: int
     seed: int
+    source_run_dir: Path | None = None  # the run the report describes, when run_dir is a staging copy
     inputs: list[dict] = field(default_factory=list)
     not_estimable: bool = False  # some study has a cell with < 2 episodes (explained once on the page)
 
@@ -254,28 +259,34 @@ def _load_records(ctx: _Context, relative: Path, study: str) -> pd.DataFrame | N
             raise ValueError(f"{path}: no rows with study == {study!r}")
     records = stats.validate_records(frame, str(path))
     entry.update(path=str(path.relative_to(ctx.run_dir)), rows=len(records), sha256=_sha256(path))
+    _note_design(ctx, records)
     return records
+
+
+def _load_prediction(ctx: _Context) -> pd.DataFrame | None:
+    path = _find(ctx.run_dir, PREDICTION_PATH)
+    entry = {"input": "prediction metrics", "path": str(PREDICTION_PATH), "found": path is not None}
+    ctx.inputs.append(entry)
+    if path is None:
+        return None
+    metrics = tables.validate_prediction_metrics(_read_frame(path), str(path))
+    entry.update(path=str(path.relative_to(ctx.run_dir)), rows=len(metrics), sha256=_sha256(path))
+    return metrics
 
 
 # --------------------------------------------------------------------------- sections
 
 
+def _verdict_text(part: claims.ClaimPart) -> str:
+    return f"not estimable ({tables.NOT_ESTIMABLE})" if part.verdict == claims.NOT_ESTIMABLE else part.verdict
+
+
 def _agreement_html(effects: pd.DataFrame, published: dict[str, dict[str, tuple]]) -> str:
-    """Per comparator and outcome: our estimate with its interval, the paper's value and the
-    verdict of :func:`stats.claim_verdict` (reproduced / contradicted / inconclusive)."""
-    rows = []
-    for _, effect in effects.iterrows():
-        paper = published.get(effect["comparator"], {}).get(effect["outcome"])
-        if paper is None:
-            continue
-        verdict = stats.claim_verdict(effect["estimate"], effect["ci_low"], effect["ci_high"], paper[0])
-        interval = (tables.NOT_ESTIMABLE if verdict == "not estimable"
-                    else f"[{tables.fmt(effect['ci_low'], signed=True)}, {tables.fmt(effect['ci_high'], signed=True)}]")
-        rows.append({"Comparator": tables.method_label(effect["comparator"]),
-                     "Outcome": effect["outcome"].replace("_", " "),
-                     "This run": f"{tables.fmt(effect['estimate'], signed=True)} {interval}",
-                     "Paper": f"{paper[0]:+.3f} [{paper[1]:+.3f}, {paper[2]:+.3f}]",
-                     "Verdict": verdict if verdict != "not estimable" else f"not estimable ({tables.NOT_ESTIMABLE})"})
+    """Per comparator and outcome the paper publishes: our estimate with its interval, the paper's
+    value and the verdict, as :class:`claims.ClaimPart` computes them for the Claims section."""
+    rows = [{"Comparator": tables.method_label(comparator), "Quantity": part.quantity,
+             "This run": part.estimate_text, "Paper": part.paper_text, "Verdict": _verdict_text(part)}
+            for comparator, part in claims.agreement_parts(effects, published)]
     if not rows:
         return ""
     return ('<div class="agreement"><h4>Does the reproduction reach the paper\'s conclusions?</h4>'
@@ -308,7 +319,6 @@ def _closed_loop_section(ctx: _Context, records: pd.DataFrame | None) -> Section
     if records is None:
         section.missing = f"{ENSEMBLE_PATH} not found: no closed-loop table, paired effects or figures."
         return section
-    _note_design(ctx, records)
     section.blocks.append(ctx.table(tables.closed_loop_table(records), PAPER_FIGURES["closed_loop"]))
     methods = set(records["method"])
     if stats.BASE_METHOD not in methods:
@@ -354,7 +364,6 @@ def _seedwise_section(ctx: _Context, records: pd.DataFrame | None) -> Section:
     if records is None:
         section.missing = f"{SEEDWISE_PATH} not found: no seed-wise family table or hierarchical effects."
         return section
-    _note_design(ctx, records)
     section.blocks.append(ctx.table(tables.seedwise_family_table(records), PAPER_FIGURES["seedwise_family"]))
     if stats.BASE_METHOD not in set(records["method"]):
         section.blocks.append(f'<p class="missing">No {stats.BASE_METHOD} episodes: no paired effects.</p>')
@@ -379,16 +388,11 @@ def _seedwise_section(ctx: _Context, records: pd.DataFrame | None) -> Section:
     return section
 
 
-def _prediction_section(ctx: _Context) -> Section:
+def _prediction_section(ctx: _Context, metrics: pd.DataFrame | None) -> Section:
     section = Section("prediction", "Held-out prediction and sensor interventions")
-    path = _find(ctx.run_dir, PREDICTION_PATH)
-    entry = {"input": "prediction metrics", "path": str(PREDICTION_PATH), "found": path is not None}
-    ctx.inputs.append(entry)
-    if path is None:
+    if metrics is None:
         section.missing = f"{PREDICTION_PATH} (or .csv) not found: no prediction or sensor-intervention table."
         return section
-    metrics = tables.validate_prediction_metrics(_read_frame(path), str(path))
-    entry.update(path=str(path.relative_to(ctx.run_dir)), rows=len(metrics), sha256=_sha256(path))
     section.blocks.append(ctx.table(tables.prediction_table(metrics), PAPER_FIGURES["prediction"]))
     if metrics["method"].isin(tables.INTERVENTION_METHODS).any():
         section.blocks.append(ctx.table(tables.intervention_table(metrics), PAPER_FIGURES["sensor_interventions"]))
@@ -423,31 +427,181 @@ def _trajectory_section(ctx: _Context) -> Section:
     return section
 
 
-def _run_section(ctx: _Context) -> Section:
-    section = Section("run", "Run: configuration, data and code versions")
+def _claim_cell(text: str, note: str = "", css: str = "", span: int = 1, bold: bool = False) -> str:
+    """One table cell: escaped ``text`` (bold if asked), a small ``note`` line under it."""
+    attributes = (f' rowspan="{span}"' if span > 1 else "") + (f' class="{css}"' if css else "")
+    body = f"<b>{html.escape(text)}</b>" if bold else html.escape(text)
+    if note:
+        body += f'<br><span class="note">{html.escape(note)}</span>'
+    return f"<td{attributes}>{body}</td>"
+
+
+def _claims_html(claim_list: list[claims.Claim]) -> str:
+    """One row per part; the claim's key, statement and verdict span its parts."""
+    rows = []
+    for claim in claim_list:
+        span = len(claim.parts)
+        for index, part in enumerate(claim.parts):
+            cells = [
+                _claim_cell(part.quantity),
+                _claim_cell(part.estimate_text, "; ".join(x for x in (part.detail, part.interval) if x)),
+                _claim_cell(part.paper_text),
+                _claim_cell(part.verdict, part.reason, _verdict_class(part.verdict)),
+            ]
+            if index == 0:
+                cells.insert(0, f'<td rowspan="{span}" class="claim"><b>{claim.key}</b> '
+                                f"{html.escape(claim.statement)}</td>")
+                cells.append(_claim_cell(claim.verdict, css=_verdict_class(claim.verdict), span=span, bold=True))
+            rows.append(f"<tr>{''.join(cells)}</tr>")
+    header = _cells_html(("Claim", "Quantity", "This run [95% CI]", "Paper", "Part verdict", "Claim verdict"),
+                         set(), "th")
+    return f'<table class="claims"><thead><tr>{header}</tr></thead><tbody>{"".join(rows)}</tbody></table>'
+
+
+def _verdict_class(verdict: str) -> str:
+    return "verdict-" + verdict.replace(" ", "-")
+
+
+def _claims_section(ctx: _Context, ensemble: pd.DataFrame | None, seedwise: pd.DataFrame | None,
+                    metrics: pd.DataFrame | None) -> Section:
+    """The paper's claims C1-C6 (:mod:`aquajepa.evaluation.claims`), first on the page."""
+    section = Section("claims", "Claims: does this run reproduce the paper's conclusions?")
+    claim_list = claims.evaluate_claims(ensemble, seedwise, metrics, n_draws=ctx.n_draws, random=ctx.seed)
+    table = claims.claims_table(claim_list)
+    tables.write_table(table, ctx.out_dir / "tables")
+    counts = pd.Series([c.verdict for c in claim_list]).value_counts()
+    tally = ", ".join(f"{int(counts[v])} {v}" for v in stats.CLAIM_VERDICTS if v in counts)
+    links = " · ".join(f'<a href="tables/{table.name}.{ext}">{ext.upper()}</a>' for ext in ("csv", "md", "tex"))
+    rule = ("Verdicts are computed from our estimate, its 95% interval and the sign of the paper's value, never "
+            "typed: reproduced = same sign as the paper and the interval excludes zero; contradicted = opposite "
+            "sign and the interval excludes zero; inconclusive = the interval includes or touches zero; not "
+            "estimable = no interval (the reason is given). A claim with several parts is reproduced only if "
+            "every part is, contradicted if any part is. Estimands and intervals: docs/evaluation.md, “Claims”.")
+    method = (f"Closed-loop intervals are 95% percentile intervals from {ctx.n_draws:,} bootstrap draws (generator "
+              f"seed {ctx.seed}): the ensemble study resamples whole paired episodes within each factor cell and "
+              "averages cell means with equal weight; the seed-wise study resamples training seeds and the "
+              "replicates within each cell. Frames and control steps are never resampled. Prediction-metric "
+              "claims use a paired Student-t interval over training seeds. W/T/L counts lower/equal/higher "
+              "final error (or higher/equal/lower success) for the first-named method (ties are exact).")
+    section.blocks.append(f'<p class="tally">{html.escape(tally)} (of {len(claim_list)} claims).</p>'
+                          f'<figure class="table" id="table-claims">{_claims_html(claim_list)}'
+                          f'<p class="files">{links}</p></figure>'
+                          f'<p class="note">{html.escape(rule)}</p><p class="note">{html.escape(method)}</p>')
+    if ctx.not_estimable:
+        section.blocks.append(_not_estimable_note())
+    return section
+
+
+def format_duration(seconds: float | None) -> str:
+    """A duration as people read it: ``42.0 s``, ``9 min 48 s``, ``1 h 02 min``; an em dash when unknown."""
+    if seconds is None or not np.isfinite(seconds) or seconds < 0:
+        return tables.MISSING
+    if seconds < 60:
+        return f"{seconds:.1f} s"
+    whole = int(round(seconds))
+    if whole < 3600:
+        return f"{whole // 60} min {whole % 60} s"
+    return f"{whole // 3600} h {(whole % 3600) // 60:02d} min"
+
+
+def format_timestamp(epoch: float | None) -> str:
+    """Seconds since the epoch as an ISO 8601 UTC time, ``2026-12-15T06:20:20Z``; an em dash when unknown."""
+    if not isinstance(epoch, int | float) or not np.isfinite(epoch):
+        return tables.MISSING
+    return datetime.fromtimestamp(float(epoch), UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
+
+
+def run_status(manifest: dict) -> str:
+    """The run's status as the manifest records it, with its job counts. Inside a pipeline the report is
+    the run's last job, so its copy of the manifest still says "running"; say what that means."""
+    status = str(manifest.get("status", "not recorded"))
+    jobs = manifest.get("jobs") if isinstance(manifest.get("jobs"), dict) else {}
+    counts = pd.Series([str(j.get("status", "pending")) for j in jobs.values() if isinstance(j, dict)],
+                       dtype=object).value_counts()
+    tally = ", ".join(f"{int(n)} {state}" for state, n in counts.items())
+    if status == "running" and jobs:
+        others = [j for name, j in jobs.items() if isinstance(j, dict) and j.get("stage") != "report"]
+        if others and all(j.get("status") in ("run", "cached") for j in others):
+            return (f"running, report last: every job before the report finished ({tally}); the manifest "
+                    "records the run's final status after this report")
+        return f"running: an unfinished run ({tally})"
+    return f"{status} ({tally})" if tally else status
+
+
+def _run_facts(ctx: _Context, manifest: dict) -> pd.DataFrame:
+    started, finished = manifest.get("started"), manifest.get("finished")
+    wall = manifest.get("wall_s")
+    if wall is None and isinstance(started, int | float):
+        wall_text = f"{format_duration(datetime.now(UTC).timestamp() - started)} until this report"
+    else:
+        wall_text = format_duration(wall)
+    command = manifest.get("command")
+    facts = {
+        "run directory": str(ctx.source_run_dir or ctx.run_dir),
+        "preset": manifest.get("preset"), "status": run_status(manifest),
+        "started (UTC)": format_timestamp(started), "finished (UTC)": format_timestamp(finished),
+        "wall time": wall_text, "command": " ".join(map(str, command)) if isinstance(command, list) else command,
+        "overrides": ", ".join(map(str, manifest.get("overrides") or [])) or None,
+        "config hash": manifest.get("config_hash"), "code revision": manifest.get("code_revision"),
+    }
+    return pd.DataFrame([(k, v) for k, v in facts.items() if v not in (None, "")], columns=["run", "value"])
+
+
+def _stage_timings(stages: dict) -> pd.DataFrame:
+    rows = [{"stage": name, "jobs": t.get("jobs", ""), "run": t.get("run", ""), "cached": t.get("cached", ""),
+             "failed": t.get("failed", ""), "wall time": format_duration(t.get("wall_s")),
+             "task time (sum)": format_duration(t.get("task_s"))}
+            for name, t in stages.items() if isinstance(t, dict)]
+    return pd.DataFrame(rows)
+
+
+def _read_manifest(ctx: _Context) -> dict | None:
     manifest_path = ctx.run_dir / MANIFEST_PATH
     ctx.inputs.append({"input": "manifest", "path": str(MANIFEST_PATH), "found": manifest_path.is_file()})
-    if manifest_path.is_file():
-        try:
-            manifest = json.loads(manifest_path.read_text())
-        except json.JSONDecodeError as error:
-            raise ValueError(f"{manifest_path}: invalid JSON: {error}") from error
-        ctx.inputs[-1]["sha256"] = _sha256(manifest_path)
-        if not isinstance(manifest, dict):
-            manifest = {"manifest": manifest}
-        scalars = {k: v for k, v in manifest.items() if not isinstance(v, dict | list)}
-        if scalars:  # e.g. preset, config hash, code revision
-            section.blocks.append(_frame_html(pd.DataFrame(list(scalars.items()), columns=["manifest", "value"])))
-        for key, value in manifest.items():
-            if key in scalars:
-                continue
-            text = html.escape(json.dumps(value, indent=2, sort_keys=True, default=str))
-            # config and versions open; the rest (job lists, timings, machine) folded, no script needed.
-            opened = " open" if key in ("config", "versions") else ""
-            section.blocks.append(f"<details{opened}><summary>{html.escape(key)}</summary><pre>{text}</pre></details>")
+    if not manifest_path.is_file():
+        return None
+    try:
+        manifest = json.loads(manifest_path.read_text())
+    except json.JSONDecodeError as error:
+        raise ValueError(f"{manifest_path}: invalid JSON: {error}") from error
+    ctx.inputs[-1]["sha256"] = _sha256(manifest_path)
+    return manifest if isinstance(manifest, dict) else {"manifest": manifest}
+
+
+def _run_section(ctx: _Context, manifest: dict | None) -> Section:
+    """Provenance, last on the page and folded: the run (directory, status, times), its stages, the
+    report's inputs, then every manifest entry (configuration, versions, machine, jobs) folded again."""
+    section = Section("run", "Run: provenance, configuration and versions")
+    blocks = []
+    if manifest is not None:
+        facts = _run_facts(ctx, manifest)
+        blocks.append(_frame_html(facts))
+        if isinstance(manifest.get("stages"), dict) and manifest["stages"]:
+            blocks.append("<h4>Stages</h4>" + _frame_html(_stage_timings(manifest["stages"])))
+        summary = " · ".join(f"{k}: {v}" for k, v in facts.itertuples(index=False)
+                             if k in ("preset", "status", "wall time"))
     else:
-        section.blocks.append(f'<p class="missing">{MANIFEST_PATH} not found: the run\'s configuration and '
-                              "versions are unknown.</p>")
+        blocks.append(f'<p class="missing">{MANIFEST_PATH} not found: the run\'s configuration and '
+                      "versions are unknown.</p>")
+        summary = f"{MANIFEST_PATH} not found"
+    inputs = pd.DataFrame([{"input": i["input"], "path": i["path"], "status": "found" if i["found"] else "MISSING",
+                            "rows/files": i.get("rows", ""), "sha256": i.get("sha256", "")[:16]}
+                           for i in ctx.inputs])
+    versions = pd.DataFrame(list(_generator_versions().items()), columns=["report generated with", "version"])
+    blocks.append("<h4>Report inputs</h4>" + _frame_html(inputs) + _frame_html(versions))
+    shown = {"preset", "status", "started", "finished", "wall_s", "command", "overrides", "config_hash",
+             "code_revision", "stages"}
+    rest = {k: v for k, v in (manifest or {}).items() if k not in shown}
+    scalars = [(k, v) for k, v in rest.items() if not isinstance(v, dict | list)]
+    if scalars:
+        blocks.append(_frame_html(pd.DataFrame(scalars, columns=["manifest", "value"])))
+    for key, value in rest.items():
+        if isinstance(value, dict | list):  # config, versions, machine, jobs, ...: folded, no script needed
+            text = html.escape(json.dumps(value, indent=2, sort_keys=True, default=str))
+            blocks.append(f"<details><summary>{html.escape(key)}</summary><pre>{text}</pre></details>")
+    section.blocks.append(f'<details class="provenance"><summary>{html.escape(summary)} (open for the run\'s '
+                          f"directory, times, stages, inputs, configuration and versions)</summary>"
+                          f"{''.join(blocks)}</details>")
     return section
 
 
@@ -472,33 +626,27 @@ figure{margin:1.2em 0} figcaption{font-size:.9em;color:#444;margin-bottom:.4em}
 figure.plot img{max-width:100%;border:1px solid #eee}
 .missing{background:#fff3f3;border-left:4px solid #d62728;padding:.5em .8em}
 .note,.source,.files{font-size:.8em;color:#555} pre{background:#f6f6f6;padding:.6em;overflow:auto;font-size:.8em}
+table.claims td,table.claims th{text-align:left;vertical-align:top} table.claims td.claim{max-width:24em}
+.verdict-reproduced{background:#e8f5e9} .verdict-contradicted{background:#fdecea}
+.verdict-inconclusive{background:#fff8e1} .verdict-not-estimable{background:#f2f2f2;color:#555}
+details.provenance>summary{cursor:pointer;font-weight:600}
 """
 
 
 def _page(ctx: _Context, sections: list[Section]) -> str:
-    generated = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
+    generated = format_timestamp(datetime.now(UTC).timestamp())
     toc = "".join(f'<li><a href="#{s.key}">{html.escape(s.title)}</a>{" (missing)" if s.missing else ""}</li>'
                   for s in sections)
-    inputs = pd.DataFrame([{"input": i["input"], "path": i["path"], "status": "found" if i["found"] else "MISSING",
-                            "rows/files": i.get("rows", ""), "sha256": i.get("sha256", "")[:16]}
-                           for i in ctx.inputs])
-    versions = pd.DataFrame(list(_generator_versions().items()), columns=["report generated with", "version"])
-    method = (f"Paired differences are AquaJEPA-base minus comparator per episode. Intervals are 95% percentile "
-              f"intervals from {ctx.n_draws:,} bootstrap draws (generator seed {ctx.seed}): the ensemble study "
-              "resamples whole paired episodes within each factor cell and averages cell means with equal weight; "
-              "the seed-wise study first resamples training seeds, then the replicates within each cell. Frames "
-              "and control steps are never resampled. W/T/L counts lower/equal/higher final error for the base "
-              "method (ties are exact).")
     body = []
     for s in sections:
         content = f'<p class="missing">Section missing: {html.escape(s.missing)}</p>' if s.missing else "".join(s.blocks)
         body.append(f'<section id="{s.key}"><h2>{html.escape(s.title)}</h2>{content}</section>')
+    run_dir = ctx.source_run_dir or ctx.run_dir
     return (f'<!DOCTYPE html><html lang="en"><head><meta charset="utf-8"><title>AquaJEPA report: '
-            f"{html.escape(ctx.run_dir.name)}</title><style>{_CSS}</style></head><body>"
-            f"<h1>AquaJEPA reproduction report</h1><p>Run directory <code>{html.escape(str(ctx.run_dir))}</code>, "
+            f"{html.escape(run_dir.name)}</title><style>{_CSS}</style></head><body>"
+            f"<h1>AquaJEPA reproduction report</h1><p>Run directory <code>{html.escape(str(run_dir))}</code>, "
             f"generated {generated}. Published numbers: {html.escape(PAPER_CITATION)}.</p>"
-            f"<p>{html.escape(method)}</p>{_not_estimable_note() if ctx.not_estimable else ''}<h3>Inputs</h3>{_frame_html(inputs)}{_frame_html(versions)}"
-            f"<h3>Contents</h3><ul>{toc}</ul>{''.join(body)}</body></html>")
+            f"<nav><h3>Contents</h3><ul>{toc}</ul></nav>{''.join(body)}</body></html>")
 
 
 def _swap_in(built: Path, target: Path) -> None:
@@ -514,28 +662,37 @@ def _swap_in(built: Path, target: Path) -> None:
 
 
 def _build(ctx: _Context) -> None:
-    """Every section into ``ctx.out_dir``; index.html is written last, atomically."""
-    run = _run_section(ctx)
-    prediction = _prediction_section(ctx)
-    ensemble = _closed_loop_section(ctx, _load_records(ctx, ENSEMBLE_PATH, "ensemble"))
-    seedwise = _seedwise_section(ctx, _load_records(ctx, SEEDWISE_PATH, "seedwise"))
+    """Every section into ``ctx.out_dir``; index.html is written last, atomically. The claims open the
+    page, provenance closes it."""
+    manifest = _read_manifest(ctx)
+    metrics = _load_prediction(ctx)
+    ensemble_records = _load_records(ctx, ENSEMBLE_PATH, "ensemble")
+    seedwise_records = _load_records(ctx, SEEDWISE_PATH, "seedwise")
+    claims_section = _claims_section(ctx, ensemble_records, seedwise_records, metrics)
+    prediction = _prediction_section(ctx, metrics)
+    ensemble = _closed_loop_section(ctx, ensemble_records)
+    seedwise = _seedwise_section(ctx, seedwise_records)
     trajectories = _trajectory_section(ctx)
-    page = _page(ctx, [run, prediction, ensemble, seedwise, trajectories])
+    run = _run_section(ctx, manifest)
+    page = _page(ctx, [claims_section, prediction, ensemble, seedwise, trajectories, run])
     atomic_write_text(ctx.out_dir / "index.html", page)
 
 
 def write_report(run_dir: str | Path, *, out_dir: str | Path | None = None, n_draws: int = 10_000,
-                 seed: int = 0) -> Path:
+                 seed: int = 0, source_run_dir: str | Path | None = None) -> Path:
     """Write the report of ``run_dir`` and return the path of its index.html.
 
     Default destination ``RUN_DIR/report/``, built in a temporary folder and swapped in whole.
     With ``out_dir`` (e.g. a pipeline job's work folder, whose publication the caller makes
     atomic) the files are written there in place, index.html last. ``n_draws`` bootstrap draws
     per interval, ``seed`` the bootstrap generator seed (same inputs and seed -> same numbers).
+    ``source_run_dir`` is the run directory the page names when ``run_dir`` is a staging copy of it
+    (the pipeline's report job); default ``run_dir``.
     Raises :class:`ReportInputError` when no result input exists and ``ValueError`` for malformed
     inputs or unpaired episodes (naming the file, method and scenario ids).
     """
     run_dir = Path(run_dir).resolve()
+    source = Path(source_run_dir).resolve() if source_run_dir is not None else None
     if not run_dir.is_dir():
         raise ReportInputError(f"run directory {run_dir} does not exist")
     present = [p for p in (ENSEMBLE_PATH, SEEDWISE_PATH, PREDICTION_PATH) if _find(run_dir, p)]
@@ -546,11 +703,11 @@ def write_report(run_dir: str | Path, *, out_dir: str | Path | None = None, n_dr
     if out_dir is not None:
         out_dir = Path(out_dir)
         out_dir.mkdir(parents=True, exist_ok=True)
-        _build(_Context(run_dir=run_dir, out_dir=out_dir, n_draws=n_draws, seed=seed))
+        _build(_Context(run_dir=run_dir, out_dir=out_dir, n_draws=n_draws, seed=seed, source_run_dir=source))
         return out_dir / "index.html"
     build = make_temporary_dir(run_dir, ".report-build-")  # the published report/: not mkdtemp's 0700
     try:
-        _build(_Context(run_dir=run_dir, out_dir=build, n_draws=n_draws, seed=seed))
+        _build(_Context(run_dir=run_dir, out_dir=build, n_draws=n_draws, seed=seed, source_run_dir=source))
         _swap_in(build, run_dir / REPORT_DIR)
     except BaseException:
         shutil.rmtree(build, ignore_errors=True)

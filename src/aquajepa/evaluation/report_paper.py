@@ -42,6 +42,51 @@ PAPER_SEEDWISE_EFFECTS: dict[str, dict[str, tuple]] = {
     "aquajepa_s": {"final_error": (-0.118, -0.181, -0.047), "wtl": (219, None, None),
                    "per_seed": ((11, -0.178), (22, -0.077), (33, -0.099))},
 }
+# Table II (tab:prediction-ablation): (mean, std across three seeds) of the nominal five-step metrics.
+PAPER_PREDICTION: dict[str, dict[str, tuple[float, float]]] = {
+    "state_only": {"velocity_mae": (0.0029, 0.0001), "sonar_mae": (0.0107, 0.0004), "action_rank": (0.694, 0.064)},
+    "aquajepa_base": {"velocity_mae": (0.0030, 0.0001), "sonar_mae": (0.0062, 0.0011), "action_rank": (0.647, 0.062)},
+    "supervised": {"velocity_mae": (0.0023, 0.0000), "sonar_mae": (0.0038, 0.0001), "action_rank": (0.374, 0.073)},
+    "recurrent": {"velocity_mae": (0.0024, 0.0001), "sonar_mae": (0.0039, 0.0003), "action_rank": (0.208, 0.028)},
+    "aquajepa_robust": {"velocity_mae": (0.0032, 0.0002), "sonar_mae": (0.0070, 0.0018),
+                        "action_rank": (0.634, 0.052)},
+    "wo_ema": {"velocity_mae": (0.0031, 0.0003), "sonar_mae": (0.0105, 0.0008), "action_rank": (0.682, 0.072)},
+    "wo_margin": {"velocity_mae": (0.0030, 0.0001), "sonar_mae": (0.0057, 0.0002), "action_rank": (0.573, 0.033)},
+    "wo_masks": {"velocity_mae": (0.0032, 0.0001), "sonar_mae": (0.0063, 0.0005), "action_rank": (0.675, 0.051)},
+    "wo_modality_dropout": {"velocity_mae": (0.0032, 0.0001), "sonar_mae": (0.0063, 0.0004),
+                            "action_rank": (0.599, 0.057)},
+}
+# Table III (tab:corruption-ablation): future-velocity MAE (mean, std over three seeds) per condition.
+PAPER_INTERVENTIONS: dict[str, dict[str, tuple[float, float]]] = {
+    "aquajepa_robust": {"nominal": (0.0032, 0.0002), "camera_absent": (0.0032, 0.0002),
+                        "camera_dvl_absent": (0.0037, 0.0001)},
+    "wo_masks": {"nominal": (0.0032, 0.0001), "camera_absent": (0.0032, 0.0001),
+                 "camera_dvl_absent": (0.0037, 0.0001)},
+    "wo_modality_dropout": {"nominal": (0.0032, 0.0001), "camera_absent": (0.0088, 0.0023),
+                            "camera_dvl_absent": (0.0090, 0.0023)},
+}
+# Stratified-results and dynamics-shift paragraphs: successes per level (60 episodes per regime,
+# 30 per Jerlov coefficient, 40 per layout); base's mean final error per regime (m).
+PAPER_JERLOV_LEVELS = (0.10, 0.15, 0.20, 0.25)
+PAPER_VISIBILITY_EPISODES, PAPER_REGIME_EPISODES, PAPER_LAYOUT_EPISODES = 30, 60, 40
+PAPER_VISIBILITY_SUCCESS: dict[str, tuple[int, ...]] = {"aquajepa_base": (23, 24, 22, 22),
+                                                        "state_only": (20, 20, 17, 19)}
+PAPER_REGIME_SUCCESS: dict[str, tuple[int, int]] = {  # (nominal, shifted), table column order
+    "aquajepa_base": (60, 31), "state_only": (58, 18), "aquajepa_robust": (59, 25), "supervised": (59, 28),
+    "recurrent": (59, 28)}
+PAPER_BASE_REGIME_FINAL_ERROR = (0.261, 0.974)
+PAPER_LAYOUT_SUCCESS: dict[str, dict[str, int]] = {
+    "aquajepa_base": {"open_arc": 29, "east_corridor": 39, "north_slalom": 23},
+    "state_only": {"open_arc": 21, "east_corridor": 32, "north_slalom": 23}}
+
+
+def _fmt_mean_std(values: tuple[float, float], decimals: int) -> str:
+    return f"{values[0]:.{decimals}f}±{values[1]:.{decimals}f}"
+
+
+def _fmt_regime(method: str, index: int) -> str:
+    text = f"{PAPER_REGIME_SUCCESS[method][index]}/{PAPER_REGIME_EPISODES}"
+    return f"{text} ({PAPER_BASE_REGIME_FINAL_ERROR[index]:.3f})" if method == "aquajepa_base" else text
 
 
 def _fmt_interval(values: tuple | None) -> str:
@@ -76,15 +121,14 @@ PAPER_FIGURES: dict[str, PaperTable] = {
         source="Stratified-results paragraph (\\StratifiedResultParagraph) and the dynamics-shift paragraph",
         columns=("Level", "AquaJEPA-base", "State-only", "AquaJEPA-robust", "Supervised dynamics",
                  "Recurrent world model"),
-        rows={"jerlov 0.10": ("23/30", "20/30", "—", "—", "—"),
-              "jerlov 0.15": ("24/30", "20/30", "—", "—", "—"),
-              "jerlov 0.20": ("22/30", "17/30", "—", "—", "—"),
-              "jerlov 0.25": ("22/30", "19/30", "—", "—", "—"),
-              "regime nominal": ("60/60 (0.261)", "58/60", "59/60", "59/60", "59/60"),
-              "regime shifted": ("31/60 (0.974)", "18/60", "25/60", "28/60", "28/60"),
-              "layout open_arc": ("29/40", "21/40", "—", "—", "—"),
-              "layout east_corridor": ("39/40", "32/40", "—", "—", "—"),
-              "layout north_slalom": ("23/40", "23/40", "—", "—", "—")},
+        rows={**{f"jerlov {level:.2f}": (*(f"{PAPER_VISIBILITY_SUCCESS[m][i]}/{PAPER_VISIBILITY_EPISODES}"
+                                             for m in PAPER_VISIBILITY_SUCCESS), "—", "—", "—")
+                 for i, level in enumerate(PAPER_JERLOV_LEVELS)},
+              **{f"regime {regime}": tuple(_fmt_regime(m, i) for m in PAPER_REGIME_SUCCESS)
+                 for i, regime in enumerate(("nominal", "shifted"))},
+              **{f"layout {layout}": (*(f"{PAPER_LAYOUT_SUCCESS[m][layout]}/{PAPER_LAYOUT_EPISODES}"
+                                        for m in PAPER_LAYOUT_SUCCESS), "—", "—", "—")
+                 for layout in ("open_arc", "east_corridor", "north_slalom")}},
         labels={}),
     "seedwise_family": PaperTable(
         source="Table “Single-checkpoint robustness across three training seeds” (tab:seedwise-family)",
@@ -106,23 +150,16 @@ PAPER_FIGURES: dict[str, PaperTable] = {
     "prediction": PaperTable(
         source="Table “Five-step held-out prediction” (tab:prediction-ablation); action ranks in SPEC.md §9",
         columns=("Method", "Velocity MAE ↓", "Sonar MAE ↓", "Action rank ↑"),
-        rows={"state_only": ("0.0029±0.0001", "0.0107±0.0004", "0.694±0.064"),
-              "aquajepa_base": ("0.0030±0.0001", "0.0062±0.0011", "0.647±0.062"),
-              "supervised": ("0.0023±0.0000", "0.0038±0.0001", "0.374±0.073"),
-              "recurrent": ("0.0024±0.0001", "0.0039±0.0003", "0.208±0.028"),
-              "aquajepa_robust": ("0.0032±0.0002", "0.0070±0.0018", "0.634±0.052"),
-              "wo_ema": ("0.0031±0.0003", "0.0105±0.0008", "0.682±0.072"),
-              "wo_margin": ("0.0030±0.0001", "0.0057±0.0002", "0.573±0.033"),
-              "wo_masks": ("0.0032±0.0001", "0.0063±0.0005", "0.675±0.051"),
-              "wo_modality_dropout": ("0.0032±0.0001", "0.0063±0.0004", "0.599±0.057")},
+        rows={m: tuple(_fmt_mean_std(values[k], decimals) for k, decimals in
+                       (("velocity_mae", 4), ("sonar_mae", 4), ("action_rank", 3)))
+              for m, values in PAPER_PREDICTION.items()},
         labels={}),
     "sensor_interventions": PaperTable(
         source="Table “Future-velocity MAE under controlled sensor interventions” (tab:corruption-ablation); "
                "SPEC.md §9",
         columns=("Method", "Nominal", "Camera absent", "Camera+DVL absent"),
-        rows={"aquajepa_robust": ("0.0032±0.0002", "0.0032±0.0002", "0.0037±0.0001"),
-              "wo_masks": ("0.0032±0.0001", "0.0032±0.0001", "0.0037±0.0001"),
-              "wo_modality_dropout": ("0.0032±0.0001", "0.0088±0.0023", "0.0090±0.0023")},
+        rows={m: tuple(_fmt_mean_std(values[c], 4) for c in ("nominal", "camera_absent", "camera_dvl_absent"))
+              for m, values in PAPER_INTERVENTIONS.items()},
         labels={"aquajepa_robust": "AquaJEPA-robust", "wo_masks": "robust w/o masks",
                 "wo_modality_dropout": "robust w/o modality dropout"}),
 }

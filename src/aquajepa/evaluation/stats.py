@@ -236,6 +236,49 @@ def percentile_interval(replicates: np.ndarray, level: float = 0.95) -> np.ndarr
     return np.moveaxis(np.percentile(replicates, [tail, 100.0 - tail], axis=-1), 0, -1)
 
 
+def student_t_quantile(probability: float, df: float) -> float:
+    """Quantile of Student's t distribution with ``df >= 1`` degrees of freedom (numpy only).
+
+    With ``t = sqrt(df) tan(theta)`` the angle ``theta`` has density proportional to
+    ``cos(theta) ** (df - 1)`` on (-pi/2, pi/2), bounded and smooth for df >= 1, so the CDF is a
+    finite integral: trapezoid rule on 2**16 steps, inverted by interpolation (exact for df = 1,
+    within 1e-7 of the tabulated quantiles otherwise).
+    """
+    if not 0.0 < probability < 1.0:
+        raise ValueError(f"probability must be in (0, 1), got {probability}")
+    if not df >= 1.0:
+        raise ValueError(f"df must be >= 1, got {df}")
+    if probability < 0.5:
+        return -student_t_quantile(1.0 - probability, df)
+    theta = np.linspace(0.0, np.pi / 2.0, 2**16 + 1)
+    density = np.cos(theta) ** (df - 1.0)
+    cumulative = np.concatenate(([0.0], np.cumsum((density[1:] + density[:-1]) / 2.0)))
+    # P(0 < T < t) = (probability - 1/2), i.e. a fraction 2 * probability - 1 of the half-mass.
+    angle = float(np.interp(2.0 * probability - 1.0, cumulative / cumulative[-1], theta))
+    return float(np.sqrt(df) * np.tan(angle))
+
+
+def seed_mean_interval(values: Sequence[float] | np.ndarray, level: float = 0.95) -> tuple[float, float, float]:
+    """Mean of per-seed values (e.g. one paired difference per training seed) with its Student-t
+    interval, ``mean +- t_{(1+level)/2, S-1} * sd / sqrt(S)`` (sd with ddof 1).
+
+    The unit is the training seed: with three seeds a percentile bootstrap has only ten distinct
+    resamples and understates the spread, the t interval does not. Returns (mean, low, high); the
+    bounds are NaN with fewer than two seeds (no spread to estimate), the mean is NaN with none.
+    Raises ``ValueError`` for non-finite values.
+    """
+    values = np.asarray(values, dtype=np.float64).ravel()
+    if not np.all(np.isfinite(values)):
+        raise ValueError("per-seed values contain NaN or infinite entries")
+    if values.size == 0:
+        return float("nan"), float("nan"), float("nan")
+    mean = float(values.mean())
+    if values.size < 2:
+        return mean, float("nan"), float("nan")
+    half = student_t_quantile(0.5 + level / 2.0, values.size - 1) * float(values.std(ddof=1)) / np.sqrt(values.size)
+    return mean, mean - half, mean + half
+
+
 CLAIM_VERDICTS = ("reproduced", "contradicted", "inconclusive", "not estimable")
 
 

@@ -324,7 +324,8 @@ def report(task: TaskContext) -> dict[str, Any]:
             os.symlink(task.inputs[study] / f"{study}.parquet", stage / "closed_loop" / f"{study}.parquet")
     if "ensemble" in task.inputs and (task.inputs["ensemble"] / TRAJECTORY_DIR).is_dir():
         os.symlink(task.inputs["ensemble"] / TRAJECTORY_DIR, stage / "closed_loop" / "trajectories")
-    index = write_report(stage, n_draws=task.params["bootstrap_draws"], seed=task.params["bootstrap_seed"])
+    index = write_report(stage, n_draws=task.params["bootstrap_draws"], seed=task.params["bootstrap_seed"],
+                         source_run_dir=task.run_dir)
     for entry in (stage / "report").iterdir():
         os.replace(entry, task.out_dir / entry.name)
     shutil.rmtree(task.out_dir / ".stage")
