@@ -315,26 +315,26 @@ def claim_c4(metrics: pd.DataFrame | None, ensemble: pd.DataFrame | None, n_draw
                                                   PAPER_PREDICTION[paper_best]["velocity_mae"][0], 4,
                                                   _label(paper_best))
     best = _lowest_other(metrics, "supervised", "velocity_mae", candidates) if metrics is not None else None
-    if metrics is not None and best is None:
-        mae = _missing_part("nominal velocity MAE, supervised dynamics − lowest other method (m/s)", paper_mae,
-                            paper_mae_text, "the prediction metrics hold no Table II method besides supervised "
-                            "dynamics", decimals=5)
+    if best is None:
+        reason = ("the run has no prediction metrics" if metrics is None else
+                  "the prediction metrics hold no Table II method besides supervised dynamics")
+        mae = _missing_part("nominal velocity MAE, supervised dynamics − lowest other Table II method (m/s)",
+                            paper_mae, paper_mae_text, reason, decimals=5)
     else:
-        quantity = (f"nominal velocity MAE, {_label('supervised')} − {_label(best) if best else 'lowest other'} "
+        quantity = (f"nominal velocity MAE, {_label('supervised')} − {_label(best)} "
                     "(lowest of the other Table II methods) (m/s)")
-        mae = seed_difference_part(metrics, "supervised", best or "", "nominal", "velocity_mae", quantity,
+        mae = seed_difference_part(metrics, "supervised", best, "nominal", "velocity_mae", quantity,
                                    paper_mae, paper_mae_text, decimals=5)
     # Table V publishes base minus supervised; C4 reads it from supervised's side.
     base_minus = PAPER_PAIRED_EFFECTS["supervised"]["success"]
     paper_success = (-base_minus[0], -base_minus[2], -base_minus[1])
     paper_success_text = _paper_interval(paper_success, note=f"vs {_label(BASE)}, the paper's best")
     reason = _records_reason(ensemble, "ensemble", ("supervised",))
-    best_controller = _best_other_controller(ensemble, "supervised") if not reason else None
-    if not reason and best_controller is None:
-        reason = "the ensemble study has no controller besides supervised dynamics"
-    if reason:
+    best_controller = None if reason or ensemble is None else _best_other_controller(ensemble, "supervised")
+    if ensemble is None or best_controller is None:
         success = _missing_part("Δ success, supervised dynamics − best other controller (proportion)",
-                                paper_success[0], paper_success_text, reason)
+                                paper_success[0], paper_success_text,
+                                reason or "the ensemble study has no controller besides supervised dynamics")
     else:
         effect = stats.paired_effects(ensemble, "supervised", [best_controller], outcomes=("success",),
                                       n_draws=n_draws, random=random).iloc[0]
@@ -475,7 +475,9 @@ def evaluate_claims(ensemble: pd.DataFrame | None, seedwise: pd.DataFrame | None
 def claims_table(claims: Sequence[Claim]) -> tables.Table:
     """The claims as a :class:`tables.Table` (``claims.csv|md|tex``): one row per part, one labelled
     group per claim carrying the claim's verdict."""
-    data, display, groups = [], [], []
+    data: list[dict] = []
+    display: list[dict] = []
+    groups: list[tuple[str, int]] = []
     for claim in claims:
         groups.append((f"{claim.key}: {claim.statement} Verdict: {claim.verdict}", len(display)))
         for part in claim.parts:

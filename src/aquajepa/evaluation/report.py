@@ -515,7 +515,8 @@ def run_status(manifest: dict) -> str:
     """The run's status as the manifest records it, with its job counts. Inside a pipeline the report is
     the run's last job, so its copy of the manifest still says "running"; say what that means."""
     status = str(manifest.get("status", "not recorded"))
-    jobs = manifest.get("jobs") if isinstance(manifest.get("jobs"), dict) else {}
+    jobs = manifest.get("jobs")
+    jobs = jobs if isinstance(jobs, dict) else {}
     counts = pd.Series([str(j.get("status", "pending")) for j in jobs.values() if isinstance(j, dict)],
                        dtype=object).value_counts()
     tally = ", ".join(f"{int(n)} {state}" for state, n in counts.items())
