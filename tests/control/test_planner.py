@@ -128,19 +128,19 @@ def test_candidate_library_shape_limits_and_structure(basis):
         wrench = alloc @ seq[0]
         assert wrench[0] > 0 and torch.allclose(wrench[1:], torch.zeros(5), atol=1e-6)
     # Goal-aligned translation: the force points at the goal; ramp rises, pulse stops after 2 steps.
-    hold = lib[0, names.index("goal_translate_hold_a0.300")]
+    hold = lib[0, names.index("goal_translate_hold_a0.391")]
     force = alloc[:3] @ hold[0]
     cosine = torch.dot(force, goal[0]) / (force.norm() * goal[0].norm())
     assert cosine > 0.95
-    ramp = lib[0, names.index("goal_translate_ramp_a0.300")]
+    ramp = lib[0, names.index("goal_translate_ramp_a0.391")]
     assert torch.allclose(ramp[0] * 5, ramp[4], atol=1e-6)
-    pulse = lib[0, names.index("goal_translate_pulse_a0.300")]
+    pulse = lib[0, names.index("goal_translate_pulse_a0.391")]
     assert torch.equal(pulse[0], hold[0]) and torch.equal(pulse[2:], torch.zeros(3, 8))
     # Turning mixture adds a positive yaw moment for a goal on the left (positive bearing).
-    turn = lib[0, names.index("goal_translate_turn_hold_a0.300")]
+    turn = lib[0, names.index("goal_translate_turn_hold_a0.391")]
     assert (alloc[5] @ turn[0]) > (alloc[5] @ hold[0]) + 1e-3
     # A zero goal gives neutral mixtures.
-    assert torch.equal(lib[1, names.index("goal_translate_hold_a0.300")], torch.zeros(5, 8))
+    assert torch.equal(lib[1, names.index("goal_translate_hold_a0.391")], torch.zeros(5, 8))
 
 
 class BiasedLinearPredictor:

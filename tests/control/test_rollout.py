@@ -240,10 +240,15 @@ def ramp_lover(oracle_class):
 
 @pytest.mark.parametrize("execution", ["first", "sequence"])
 def test_a_model_that_overrates_ramps_traps_only_a_planner_that_runs_the_first_command(
-        basis, open_water_scenario, oracle_class, execution):
-    # On the T200 vehicle, where issue 14 measured the trap (a 1.6x ramp overrating): the paper's
-    # slower Stonefish-thruster vehicle changes its velocity less within 0.5 s and 1.6x no longer
-    # lifts the ramps above the constant commands. The test is about the planner's execution.
+        basis, open_water_scenario, oracle_class, execution, monkeypatch):
+    # On the T200 vehicle and the paper's amplitudes, where issue 14 measured the trap (a 1.6x ramp
+    # overrating): the paper's slower Stonefish-thruster vehicle changes its velocity less within
+    # 0.5 s, and the stretched library's constants reach v* on their own, so 1.6x no longer lifts
+    # the ramps above them. The test is about the planner's execution.
+    from aquajepa.control import candidates
+
+    monkeypatch.setattr(candidates, "AMPLITUDES", tuple(candidates.NOMINAL_AMPLITUDE * s
+                                                        for s in candidates.AMPLITUDE_SCALES))
     lover = ramp_lover(oracle_class)
     holder = {"oracle": lover.__new__(lover)}
     controller = StateRecordingController(holder["oracle"], basis, execution=execution)

@@ -12,8 +12,9 @@ Layout of the ``C = 59`` candidates (index ranges, see :func:`candidate_names`):
 * ``3 .. 34`` axis primitives: surge, sway, heave, yaw x sign (+, -) x 4 amplitudes, held;
 * ``35 .. 58`` goal-aligned mixtures: (translate, translate+turn) x (hold, pulse, ramp) x 4 amplitudes.
 
-Amplitudes are the peak thruster command of a primitive: ``0.30 x {0.60, 0.85, 1.00, 1.15}``;
-every candidate is finally clipped element-wise to ``|u| <= 0.45``.
+Amplitudes are the peak thruster command of a primitive: ``0.30 x g x {0.60, 0.85, 1.00, 1.15}`` =
+``{0.235, 0.333, 0.391, 0.450}`` with ``g = 0.45 / 0.345`` (the paper has ``g = 1``; see
+:data:`AMPLITUDE_GAIN`); every candidate is finally clipped element-wise to ``|u| <= 0.45``.
 """
 
 from __future__ import annotations
@@ -26,10 +27,15 @@ import torch
 
 from aquajepa.facts import ACTION_DIM, HORIZON
 
-NOMINAL_AMPLITUDE = 0.30
+NOMINAL_AMPLITUDE = 0.30  # the paper's nominal amplitude (also the braking pulse's)
 AMPLITUDE_SCALES = (0.60, 0.85, 1.00, 1.15)
-AMPLITUDES = tuple(NOMINAL_AMPLITUDE * s for s in AMPLITUDE_SCALES)
 COMMAND_LIMIT = 0.45
+# Deviation (docs/planner.md "Amplitudes"): the paper's amplitudes 0.30 x scales top out at 0.345,
+# which on the paper's (Stonefish) thruster is about 2.0 N per thruster and ~0.17 m/s of surge:
+# slower than the shifted current (0.18 m/s) and too slow for the routes in 55 s. The library is
+# stretched so that its largest amplitude is the paper's command limit (3.4 N, ~0.22 m/s).
+AMPLITUDE_GAIN = COMMAND_LIMIT / (NOMINAL_AMPLITUDE * max(AMPLITUDE_SCALES))
+AMPLITUDES = tuple(min(COMMAND_LIMIT, NOMINAL_AMPLITUDE * AMPLITUDE_GAIN * s) for s in AMPLITUDE_SCALES)
 
 # Body wrench axes in the order of ``allocation_matrix`` rows.
 WRENCH_AXES = ("surge", "sway", "heave", "roll", "pitch", "yaw")
