@@ -15,9 +15,11 @@ from aquajepa.control.candidates import (
     candidate_names,
 )
 from aquajepa.control.planner import (
+    COST_TERMS,
     NEAR_BINS,
     CostWeights,
     RecedingHorizonPlanner,
+    candidate_cost_terms,
     candidate_costs,
     desired_velocity,
     ensemble_std,
@@ -65,6 +67,77 @@ def test_cost_equals_hand_computation():
         select_sequence(costs, candidates, "last")
     heavy_effort = candidate_costs(final, profile, candidates, previous, target, CostWeights(effort=1.0))
     assert heavy_effort[0, 0].item() == pytest.approx(0.1255 - 0.004 + 4.0, abs=1e-5)
+
+
+def _cost_before_the_terms(final, profile, candidates, previous, target, weights=CostWeights()):
+    """The planner cost as one expression, as it was written before it was split into terms."""
+    velocity_error = (final - target[None, :, None, :]).abs().sum(dim=-1)
+    cost = (weights.velocity * velocity_error + weights.near * near_range_cost(profile)).mean(dim=0)
+    cost = cost + weights.effort * candidates.abs().sum(dim=(-2, -1))
+    cost = cost + weights.smoothness * (candidates[:, :, 0, :] - previous[:, None, :]).abs().sum(-1)
+    return cost + weights.uncertainty * ensemble_std(final)
+
+
+@pytest.mark.parametrize("members", [1, 3])
+def test_cost_terms_are_the_weighted_terms_and_sum_to_the_cost(basis, members):
+    generator = torch.Generator().manual_seed(members)
+    batch = 4
+    goal = torch.randn(batch, 3, generator=generator) * 3
+    previous = torch.rand(batch, 8, generator=generator) * 0.6 - 0.3
+    candidates = build_candidates(basis, goal, previous, torch.randn(batch, 3, generator=generator) * 0.2)
+    final = torch.randn(members, batch, NUM_CANDIDATES, 3, generator=generator) * 0.3
+    profile = torch.rand(members, batch, NUM_CANDIDATES, 32, generator=generator)
+    target = desired_velocity(goal)
+    weights = CostWeights(velocity=1.3, near=0.07, effort=0.002, smoothness=0.01, uncertainty=0.2)
+    terms = candidate_cost_terms(final, profile, candidates, previous, target, weights)
+    assert tuple(terms) == COST_TERMS
+    assert all(term.shape == (batch, NUM_CANDIDATES) for term in terms.values())
+    costs = candidate_costs(final, profile, candidates, previous, target, weights)
+    assert torch.equal(costs, terms["velocity"] + terms["near"] + terms["effort"] + terms["smoothness"]
+                       + terms["uncertainty"])
+    before = _cost_before_the_terms(final, profile, candidates, previous, target, weights)
+    if members == 1:
+        assert torch.equal(costs, before)  # a single checkpoint: bit for bit
+    else:
+        torch.testing.assert_close(costs, before, rtol=1e-6, atol=1e-6)  # float rounding of the member mean
+    # Each term alone, by its definition (weights included).
+    torch.testing.assert_close(terms["near"], weights.near * near_range_cost(profile).mean(dim=0))
+    torch.testing.assert_close(terms["effort"], weights.effort * candidates.abs().sum(dim=(-2, -1)))
+    torch.testing.assert_close(terms["uncertainty"], weights.uncertainty * ensemble_std(final))
+    if members == 1:
+        assert torch.equal(terms["uncertainty"], torch.zeros(batch, NUM_CANDIDATES))
+
+
+def test_cost_terms_of_the_hand_example():
+    dv = torch.zeros(2, 1, 2, 3)
+    dv[0, 0, 0, 0], dv[1, 0, 0, 0] = 0.1, 0.2
+    final = predicted_final_velocity(torch.tensor([[0.1, 0.0, 0.0]]), dv, torch.tensor([[0.05, 0.0, 0.0]]))
+    profile = torch.zeros(2, 1, 2, 32)
+    profile[0, 0, 0, :NEAR_BINS], profile[1, 0, 0, :NEAR_BINS] = 0.2, 0.4
+    candidates = torch.zeros(1, 2, 5, 8)
+    candidates[0, 0] = 0.1
+    terms = candidate_cost_terms(final, profile, candidates, torch.zeros(1, 8), torch.tensor([[0.4, 0.0, 0.0]]))
+    expected = {"velocity": 0.10, "near": 0.015, "effort": 0.004, "smoothness": 0.004, "uncertainty": 0.0025}
+    assert {name: round(term[0, 0].item(), 6) for name, term in terms.items()} == expected
+
+
+def test_plan_result_carries_what_a_trace_needs(basis):
+    predictor = BiasedLinearPredictor(bias=0.01, members=3, spread=0.1)
+    planner = RecedingHorizonPlanner(predictor, basis)
+    goal = torch.tensor([[4.0, 1.0, 0.0], [0.0, -2.0, 0.5]])
+    valid = torch.tensor([True, True])
+    planner.plan({}, torch.zeros(2, 3), valid, goal)
+    velocity = torch.tensor([[0.1, 0.0, 0.0], [0.0, -0.05, 0.0]])
+    result = planner.plan({}, velocity, valid, goal)
+    assert tuple(result.cost_terms) == COST_TERMS
+    assert torch.equal(sum(result.cost_terms.values()), result.costs)
+    assert torch.equal(result.target_velocity, desired_velocity(goal))
+    assert torch.equal(result.candidates, predictor.calls[-1]["candidates"])
+    assert torch.equal(result.predicted_velocity, planner.state.velocity_estimate)
+    rows = torch.arange(2)
+    chosen_dv = predictor(None, result.candidates, None)["dv"][:, rows, result.best_index].mean(dim=0)
+    torch.testing.assert_close(result.predicted_velocity, velocity + chosen_dv + result.residual)
+    assert result.residual.abs().sum() > 0  # the second replan adapted it
 
 
 def test_near_range_cost_uses_nearest_third():

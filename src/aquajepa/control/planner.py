@@ -2,7 +2,8 @@
 
 The math is a set of pure batched functions (no environment, I/O or logging):
 :func:`desired_velocity`, :func:`predicted_final_velocity`, :func:`near_range_cost`,
-:func:`ensemble_std`, :func:`candidate_costs` and :func:`select_sequence`.
+:func:`ensemble_std`, :func:`candidate_cost_terms` (summed by :func:`candidate_costs`) and
+:func:`select_sequence`.
 :class:`RecedingHorizonPlanner` strings them together with the per-environment state that a
 2 Hz loop needs (previous command, residual, velocity estimate) around a :class:`Predictor`.
 
@@ -127,10 +128,13 @@ def ensemble_std(values: torch.Tensor) -> torch.Tensor:
     return variance.sqrt().sum(dim=-1)
 
 
-def candidate_costs(final_velocity: torch.Tensor, sonar_profile: torch.Tensor, candidates: torch.Tensor,
-                    previous_command: torch.Tensor, target_velocity: torch.Tensor,
-                    weights: CostWeights = CostWeights()) -> torch.Tensor:
-    """Planner cost J for every candidate.
+COST_TERMS = ("velocity", "near", "effort", "smoothness", "uncertainty")  # the weighted terms of J, in order
+
+
+def candidate_cost_terms(final_velocity: torch.Tensor, sonar_profile: torch.Tensor, candidates: torch.Tensor,
+                         previous_command: torch.Tensor, target_velocity: torch.Tensor,
+                         weights: CostWeights = CostWeights()) -> dict[str, torch.Tensor]:
+    """The weighted terms of the planner cost J for every candidate, each (B, C), keys ``COST_TERMS``.
 
     Args:
         final_velocity: (M, B, C, 3) predicted body velocity at t+K (m/s) per member.
@@ -141,14 +145,34 @@ def candidate_costs(final_velocity: torch.Tensor, sonar_profile: torch.Tensor, c
         weights: the cost weights.
 
     Returns:
-        (B, C) costs; lower is better.
+        velocity (member mean of the weighted |v_m - v*|_1), near (member mean of the weighted
+        C_near), effort, smoothness and uncertainty, already multiplied by their weights.
     """
     velocity_error = (final_velocity - target_velocity[None, :, None, :]).abs().sum(dim=-1)
-    member_cost = weights.velocity * velocity_error + weights.near * near_range_cost(sonar_profile)
-    cost = member_cost.mean(dim=0)
-    cost = cost + weights.effort * candidates.abs().sum(dim=(-2, -1))
-    cost = cost + weights.smoothness * (candidates[:, :, 0, :] - previous_command[:, None, :]).abs().sum(-1)
-    return cost + weights.uncertainty * ensemble_std(final_velocity)
+    return {
+        "velocity": (weights.velocity * velocity_error).mean(dim=0),
+        "near": (weights.near * near_range_cost(sonar_profile)).mean(dim=0),
+        "effort": weights.effort * candidates.abs().sum(dim=(-2, -1)),
+        "smoothness": weights.smoothness * (candidates[:, :, 0, :] - previous_command[:, None, :]).abs().sum(-1),
+        "uncertainty": weights.uncertainty * ensemble_std(final_velocity),
+    }
+
+
+def candidate_costs(final_velocity: torch.Tensor, sonar_profile: torch.Tensor, candidates: torch.Tensor,
+                    previous_command: torch.Tensor, target_velocity: torch.Tensor,
+                    weights: CostWeights = CostWeights()) -> torch.Tensor:
+    """Planner cost J (B, C) for every candidate, lower is better: the sum of
+    :func:`candidate_cost_terms` (same arguments), in ``COST_TERMS`` order."""
+    return sum_cost_terms(candidate_cost_terms(final_velocity, sonar_profile, candidates, previous_command,
+                                               target_velocity, weights))
+
+
+def sum_cost_terms(terms: dict[str, torch.Tensor]) -> torch.Tensor:
+    """J (B, C) from :func:`candidate_cost_terms`' terms, summed in ``COST_TERMS`` order."""
+    cost = terms[COST_TERMS[0]]
+    for name in COST_TERMS[1:]:
+        cost = cost + terms[name]
+    return cost
 
 
 EXECUTIONS = ("sequence", "first")
@@ -198,13 +222,20 @@ class PlannerState:
 @dataclass
 class PlanResult:
     """What one replan decided: the commands to run over the next K steps (B, K, 8), best index
-    (B,), costs (B, C), base velocity (B, 3) m/s and the residual used (B, 3) m/s."""
+    (B,), costs (B, C), base velocity (B, 3) m/s and the residual used (B, 3) m/s; for traces,
+    the weighted cost terms (``COST_TERMS``, each (B, C)), v* (B, 3) m/s, the chosen candidate's
+    residual-corrected ensemble-mean v_hat at the next replan (B, 3) m/s and the scored library
+    (B, C, K, 8). All are the tensors the replan computed anyway (no copies)."""
 
     commands: torch.Tensor
     best_index: torch.Tensor
     costs: torch.Tensor
     base_velocity: torch.Tensor
     residual: torch.Tensor
+    cost_terms: dict[str, torch.Tensor] = field(default_factory=dict)
+    target_velocity: torch.Tensor | None = None
+    predicted_velocity: torch.Tensor | None = None
+    candidates: torch.Tensor | None = None
 
 
 @dataclass
@@ -268,14 +299,17 @@ class RecedingHorizonPlanner:
         prediction = self.predictor(inputs, candidates, dt)
         dv, profile = prediction["dv"].float(), prediction["sonar_profile"].float()
         final_velocity = predicted_final_velocity(base, dv, residual)
-        costs = candidate_costs(final_velocity, profile, candidates, state.previous_command,
-                                desired_velocity(goal_body), self.weights)
+        target = desired_velocity(goal_body)
+        terms = candidate_cost_terms(final_velocity, profile, candidates, state.previous_command, target,
+                                     self.weights)
+        costs = sum_cost_terms(terms)
         best, commands = select_sequence(costs, candidates, self.execution)
         rows = torch.arange(best.shape[0])
         # The chosen candidate's prediction: with execution="sequence" it is the prediction of what
         # runs, which the residual then compares with the DVL at the next replan.
         chosen_dv = dv[:, rows, best, :].mean(dim=0)
+        predicted = base + chosen_dv + residual
         self.state = replace(state, previous_command=commands[:, -1], residual=residual,
-                             velocity_estimate=base + chosen_dv + residual,
+                             velocity_estimate=predicted,
                              pending_model_velocity=base + chosen_dv, pending_from_valid=valid)
-        return PlanResult(commands, best, costs, base, residual)
+        return PlanResult(commands, best, costs, base, residual, terms, target, predicted, candidates)
