@@ -284,3 +284,123 @@ def test_the_execution_option_reaches_every_planner_and_the_study_manifest(tmp_p
     with pytest.raises(ValueError, match="holds a different run"):  # a resume never mixes the two
         runner.run_study(None, "ensemble", tmp_path / "first", scenarios=short, methods=["reactive"],
                          image_size=(16, 24), progress=False, execution="sequence")
+
+
+TRACE_COLUMNS = ["time", "scenario_id", "controller", "replan", "chosen", "chosen_name",
+                 "v_hat_x", "v_hat_y", "v_hat_z", "dvl_x", "dvl_y", "dvl_z", "dvl_valid",
+                 "residual_x", "residual_y", "residual_z", "v_star_x", "v_star_y", "v_star_z",
+                 "goal_x", "goal_y", "goal_z", "goal_distance", "cost_velocity", "cost_near", "cost_effort", "cost_smoothness",
+                 "cost_uncertainty", "cost_total", "hold_index", "hold_name", "hold_cost_total"]
+
+
+def test_trace_writes_one_parquet_per_planner_episode_with_a_row_per_replan(models_dir, short_scenarios, tmp_path):
+    from aquajepa.benchmark.trace import load_trace
+    from aquajepa.control.candidates import candidate_names
+
+    # The reactive controller (no planner) gets no trace; state-only renders no images (a fast test).
+    table = run_study(models_dir, "ensemble", tmp_path / "out", scenarios=short_scenarios,
+                      methods=["reactive", "state_only"], seeds=SEEDS, progress=False, trace_dir=tmp_path / "trace")
+    plain = run_study(models_dir, "ensemble", tmp_path / "plain", scenarios=short_scenarios, methods=["state_only"],
+                      seeds=SEEDS, progress=False)
+    pd.testing.assert_frame_equal(table[table.method == "state_only"].drop(columns="wall_time").reset_index(drop=True),
+                                  plain.drop(columns="wall_time"))  # tracing changes no episode
+    files = sorted(p.relative_to(tmp_path / "trace").as_posix() for p in (tmp_path / "trace").rglob("*.parquet"))
+    assert files == sorted(f"state_only/seed-1/{s.scenario_id.replace('/', '__')}.parquet" for s in short_scenarios)
+    assert (json.loads((tmp_path / "trace" / "trace.json").read_text())
+            == json.loads((tmp_path / "out" / "study.json").read_text()))
+    names = candidate_names()
+    for scenario in short_scenarios:
+        trace = load_trace(tmp_path / "trace", "state_only", -1, scenario.scenario_id)
+        trajectory = load_trajectory(tmp_path / "out", "state_only", -1, scenario.scenario_id)
+        assert list(trace.columns) == TRACE_COLUMNS
+        assert trace["time"].tolist() == [0.0, 0.5, 1.0, 1.5]  # 2 s at 2 Hz
+        assert (trace["scenario_id"] == scenario.scenario_id).all() and (trace["controller"] == "state_only").all()
+        assert trace["chosen"].tolist() == trajectory["chosen_candidate"].tolist()
+        assert trace["chosen_name"].tolist() == [names[i] for i in trace["chosen"]]
+        assert trace["hold_name"].tolist() == [names[i] for i in trace["hold_index"]]
+        # DVL lost from 0.5 s to 1.0 s: invalid at the 0.5 s replan, reported as zeros.
+        assert trace["dvl_valid"].tolist() == [True, False, True, True]
+        assert (trace.loc[1, ["dvl_x", "dvl_y", "dvl_z"]] == 0).all()
+        terms = trace[["cost_velocity", "cost_near", "cost_effort", "cost_smoothness", "cost_uncertainty"]]
+        np.testing.assert_allclose(terms.sum(axis=1), trace["cost_total"], rtol=1e-6)
+        assert (trace["cost_total"] <= trace["hold_cost_total"]).all()  # the argmin over all vs constants only
+        assert trace["residual_x"].iloc[0] == 0.0 and (trace["cost_uncertainty"] == 0).all()  # one member
+        goal = trace[["goal_x", "goal_y", "goal_z"]].to_numpy()
+        np.testing.assert_allclose(np.linalg.norm(goal, axis=1), trace["goal_distance"], rtol=1e-6)
+        v_star = trace[["v_star_x", "v_star_y", "v_star_z"]].to_numpy()  # the goal direction, norm capped at 0.40
+        np.testing.assert_allclose(v_star, goal * np.minimum(1.0, 0.40 / trace["goal_distance"].to_numpy())[:, None],
+                                   atol=1e-6)
+    with pytest.raises(ValueError, match="no trace for reactive"):
+        load_trace(tmp_path / "trace", "reactive", -1, short_scenarios[0].scenario_id)
+
+
+def test_a_traced_study_resumes_without_duplicates_and_a_finished_one_can_be_traced(models_dir, short_scenarios,
+                                                                                     tmp_path):
+    out, trace = tmp_path / "out", tmp_path / "trace"
+    methods = ["state_only"]
+    first = run_study(models_dir, "ensemble", out, scenarios=short_scenarios, methods=methods, seeds=SEEDS,
+                      batch_size=1, progress=False)
+    shards = sorted((out / "shards" / "state_only" / "seed-1").glob("*.parquet"))
+    stamps = [p.stat().st_mtime_ns for p in shards]
+    # A finished study given a trace directory reruns its planners' batches to trace them, shards untouched.
+    again = run_study(models_dir, "ensemble", out, scenarios=short_scenarios, methods=methods, seeds=SEEDS,
+                      batch_size=1, progress=False, trace_dir=trace)
+    pd.testing.assert_frame_equal(first, again)
+    assert [p.stat().st_mtime_ns for p in shards] == stamps
+    traces = sorted((trace / "state_only" / "seed-1").glob("*.parquet"))
+    assert len(traces) == 2
+    # A kill that lost one trace: only its batch reruns; the other trace file is not rewritten.
+    kept = traces[1].stat().st_mtime_ns
+    lost = pd.read_parquet(traces[0])
+    traces[0].unlink()
+    run_study(models_dir, "ensemble", out, scenarios=short_scenarios, methods=methods, seeds=SEEDS, batch_size=1,
+              progress=False, trace_dir=trace)
+    assert traces[1].stat().st_mtime_ns == kept and [p.stat().st_mtime_ns for p in shards] == stamps
+    pd.testing.assert_frame_equal(pd.read_parquet(traces[0]), lost)  # the rerun traced the same episode
+    assert not list(trace.rglob("*.tmp")) and len(list(trace.rglob("*.parquet"))) == 2
+    # A trace directory of another run is refused before anything is written.
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "trace.json").write_text(json.dumps({"study": "seedwise"}))
+    with pytest.raises(ValueError, match="holds a different run.*--trace"):
+        run_study(models_dir, "ensemble", tmp_path / "out2", scenarios=short_scenarios, methods=methods,
+                  seeds=SEEDS, progress=False, trace_dir=tmp_path / "other")
+    assert not (tmp_path / "out2").exists()
+
+
+def test_traces_from_worker_processes_equal_the_serial_ones(models_dir, short_scenarios, tmp_path):
+    methods = ["state_only"]
+    for name, workers in (("serial", 1), ("parallel", 2)):
+        run_study(models_dir, "ensemble", tmp_path / name, scenarios=short_scenarios, methods=methods, seeds=SEEDS,
+                  batch_size=1, progress=False, torch_threads=1, workers=workers, trace_dir=tmp_path / f"{name}-trace")
+    for scenario in short_scenarios:
+        stem = scenario.scenario_id.replace("/", "__")
+        serial = pd.read_parquet(tmp_path / "serial-trace" / "state_only" / "seed-1" / f"{stem}.parquet")
+        parallel = pd.read_parquet(tmp_path / "parallel-trace" / "state_only" / "seed-1" / f"{stem}.parquet")
+        pd.testing.assert_frame_equal(serial, parallel)
+
+
+def test_benchmark_command_passes_trace_and_methods_and_refuses_bad_ones(tmp_path, monkeypatch):
+    from aquajepa.benchmark import runner
+
+    seen = {}
+
+    def fake_run_study(models_dir, study, out_dir, **kwargs):
+        seen.update(kwargs)
+        return pd.DataFrame(columns=list(RECORD_COLUMNS))
+
+    monkeypatch.setattr(runner, "run_study", fake_run_study)
+    base = ["benchmark", "--models", str(tmp_path), "--study", "ensemble", "--out", str(tmp_path / "out"), "--no-progress"]
+    result = CliRunner().invoke(app, [*base, "--methods", "reactive, state_only", "--trace", str(tmp_path / "t")])
+    assert result.exit_code == 0, result.output
+    assert seen["methods"] == ["reactive", "state_only"] and seen["trace_dir"] == tmp_path / "t"
+    result = CliRunner().invoke(app, base)
+    assert result.exit_code == 0 and seen["methods"] is None and seen["trace_dir"] is None
+    (tmp_path / "afile").write_text("x")
+    result = CliRunner().invoke(app, [*base, "--trace", str(tmp_path / "afile")])
+    assert result.exit_code == 2 and "--trace" in result.output and "is a file" in result.output
+    result = CliRunner().invoke(app, [*base, "--methods", " , "])
+    assert result.exit_code == 2 and "--methods" in result.output
+    monkeypatch.undo()
+    result = CliRunner().invoke(app, [*base, "--methods", "nope"])
+    assert result.exit_code == 2 and "not in the 'ensemble' study" in result.output
+    assert not (tmp_path / "out").exists()

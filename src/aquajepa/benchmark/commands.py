@@ -34,6 +34,11 @@ def register(app: typer.Typer) -> None:
         execution: Annotated[str, typer.Option(
             "--execution", help="sequence: the chosen candidate's 5 commands run between replans; first: its "
                                 "first command held (the paper's text); docs/planner.md")] = "sequence",
+        methods: Annotated[str | None, typer.Option(
+            "--methods", help="only these controllers of the study, comma-separated (default: all)")] = None,
+        trace: Annotated[Path | None, typer.Option(
+            "--trace", help="also write each planner's per-replan trace, one Parquet per episode, into this "
+                            "directory (resumable; docs/planner.md)")] = None,
         progress: Annotated[bool, typer.Option("--progress/--no-progress")] = True,
     ) -> None:
         """Run the paired closed-loop benchmark: every controller of a study on every scenario."""
@@ -41,13 +46,20 @@ def register(app: typer.Typer) -> None:
         from aquajepa.parsing import parse_image_size, parse_seeds
 
         check_output_dir(out)
+        if trace is not None:
+            check_output_dir(trace, "--trace")
         workers = cap_workers(workers)
         try:
             size = parse_image_size(image_size) if image_size else None
             seed_list = parse_seeds(seeds)
+            method_list = None
+            if methods is not None:
+                method_list = [m.strip() for m in methods.split(",") if m.strip()]
+                if not method_list:
+                    raise ValueError("--methods: give at least one controller of the study")
             table = run_study(models, study, out, replicates=replicates, image_size=size, seeds=seed_list,
-                              batch_size=batch_size, progress=progress, torch_threads=threads,
-                              workers=workers, execution=execution)
+                              methods=method_list, batch_size=batch_size, progress=progress,
+                              torch_threads=threads, workers=workers, execution=execution, trace_dir=trace)
         except ValueError as error:
             typer.echo(f"error: {error}", err=True)
             raise typer.Exit(2) from None

@@ -19,28 +19,31 @@ from aquajepa.atomic import atomic_write, atomic_write_json
 from aquajepa.benchmark.plan import plan_batches, scenario_factors
 from aquajepa.benchmark.shards import ShardStore, controller_fingerprint
 from aquajepa.benchmark.studies import ControllerSpec, controller_keys, study_controllers
+from aquajepa.benchmark.trace import TRACE_MANIFEST, trace_store, traced
 from aquajepa.benchmark.workers import build_controller, run_and_store_batch, run_plan_in_workers
 from aquajepa.control.rollout import load_checked_model
 from aquajepa.facts import CONTROL_DT, TRAINING_SEEDS
 from aquajepa.progress import count_bar
 
 DEFAULT_IMAGE_SIZE = (96, 128)  # (H, W) rendered when the models do not say (e.g. reactive only)
+STUDY_MANIFEST = "study.json"
 
 
-def _check_manifest(out_dir: Path, manifest: dict[str, Any]) -> None:
-    path = out_dir / "study.json"
+def _check_manifest(out_dir: Path, manifest: dict[str, Any], name: str = STUDY_MANIFEST,
+                    option: str = "--out") -> None:
+    path = out_dir / name
     if path.is_file():
         existing = json.loads(path.read_text())
         if existing != manifest:
             raise ValueError(f"{out_dir} holds a different run ({existing}); asked for {manifest}. "
-                             "Use another --out directory.")
+                             f"Use another {option} directory.")
 
 
 def run_study(models_dir: str | Path | None, study: str, out_dir: str | Path, replicates: int = 5,
               image_size: tuple[int, int] | None = None, scenarios: Sequence | None = None,
               methods: Sequence[str] | None = None, seeds: Sequence[int] = TRAINING_SEEDS,
               batch_size: int | None = None, progress: bool = True, torch_threads: int | None = None,
-              workers: int = 1, execution: str = "sequence"):
+              workers: int = 1, execution: str = "sequence", trace_dir: str | Path | None = None):
     """Run (or resume) a closed-loop study and return its episode table (pandas DataFrame).
 
     Args:
@@ -64,9 +67,14 @@ def run_study(models_dir: str | Path | None, study: str, out_dir: str | Path, re
             ``"sequence"`` (its K commands, the default) or ``"first"`` (the paper's text: its first
             command held); docs/planner.md "What runs between replans". Part of ``study.json``,
             so a resume never mixes the two.
+        trace_dir: also write every planner's per-replan trace, one Parquet per episode
+            (:mod:`aquajepa.benchmark.trace`; ``trace.json`` there holds what ``study.json`` holds).
+            An episode counts as done only with its trace, so a finished study given a trace
+            directory reruns its planners' batches (rows unchanged, shards not rewritten) to trace them.
 
     Bad input (unknown study or method, missing models dir/checkpoints, a checkpoint that cannot
-    drive the planner, a conflicting ``out_dir``) raises ValueError before anything is written.
+    drive the planner, a conflicting ``out_dir`` or ``trace_dir``) raises ValueError before anything
+    is written.
     """
     import torch
 
@@ -102,27 +110,44 @@ def run_study(models_dir: str | Path | None, study: str, out_dir: str | Path, re
     fingerprints = {spec: controller_fingerprint(spec) for spec in specs}
     for spec, fingerprint in fingerprints.items():
         store.check_controller(spec, fingerprint)
+    trace_path = Path(trace_dir) if trace_dir is not None else None
+    traces = None
+    if trace_path is not None:
+        _check_manifest(trace_path, manifest, TRACE_MANIFEST, "--trace")
+        traces = trace_store(trace_path)
+        for spec, fingerprint in fingerprints.items():
+            if traced(spec):
+                traces.check_controller(spec, fingerprint)
     sensors = SensorConfig(image_height=image_size[0], image_width=image_size[1])
     basis = PrimitiveBasis.from_allocation()
     out_dir.mkdir(parents=True, exist_ok=True)
-    atomic_write_json(out_dir / "study.json", manifest, indent=1)
+    atomic_write_json(out_dir / STUDY_MANIFEST, manifest, indent=1)
     for spec, fingerprint in fingerprints.items():
         store.write_controller(spec, fingerprint)
+    if traces is not None:
+        atomic_write_json(traces.root / TRACE_MANIFEST, manifest, indent=1)
+        for spec, fingerprint in fingerprints.items():
+            if traced(spec):
+                traces.write_controller(spec, fingerprint)
+
+    def is_done(spec: ControllerSpec, scenario_id: str) -> bool:
+        return store.is_done(spec, scenario_id) and (
+            traces is None or not traced(spec) or traces.is_done(spec, scenario_id))
 
     # Only missing shards are written; see plan_batches for why a chunk is rerun whole.
-    plan = plan_batches(specs, scenarios, batch_size, store.is_done)
+    plan = plan_batches(specs, scenarios, batch_size, is_done)
     total = sum(int(round(batch[0].duration / CONTROL_DT)) for _, batch in plan)
     with count_bar("{task.description}", enabled=progress) as bar:
         task = bar.add_task(f"{study} study", total=max(total, 1))
         if int(workers) > 1 and len(plan) > 1:
             run_plan_in_workers(plan, int(workers), torch_threads, study, factors, sensors, out_dir,
-                                lambda steps: bar.advance(task, steps))
+                                lambda steps: bar.advance(task, steps), trace_path)
         else:
             for spec, batch in plan:
                 bar.update(task, description=f"{study}: {spec.label} x {len(batch)}")
-                controller = build_controller(spec, models, basis)
+                controller = build_controller(spec, models, basis, trace=traces is not None)
                 run_and_store_batch(controller, spec, batch, sensors, store, study, factors,
-                                    on_step=lambda: bar.advance(task))
+                                    on_step=lambda: bar.advance(task), traces=traces)
     table = store.rows([ControllerSpec(m, s) for m, s in controller_keys(study, seeds)], ids)
     atomic_write(out_dir / "episodes.parquet", lambda tmp: table.to_parquet(tmp, index=False))
     return table

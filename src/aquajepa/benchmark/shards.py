@@ -55,10 +55,14 @@ def controller_fingerprint(spec: ControllerSpec) -> dict[str, Any]:
 
 
 class ShardStore:
-    """Per-(controller, scenario) shards under ``out_dir/shards``, plus each controller's fingerprint."""
+    """Per-(controller, scenario) shards under ``out_dir/shards``, plus each controller's fingerprint.
 
-    def __init__(self, out_dir: Path) -> None:
-        self.root = Path(out_dir) / SHARDS_DIR
+    ``folder``: the sub-folder of ``out_dir`` holding them (``"."``: ``out_dir`` itself, the
+    per-replan traces of :mod:`aquajepa.benchmark.trace`).
+    """
+
+    def __init__(self, out_dir: Path, folder: str = SHARDS_DIR) -> None:
+        self.root = Path(out_dir) / folder
 
     def _controller_file(self, spec: ControllerSpec) -> Path:
         return self.root / spec.method / f"seed{spec.seed}" / "controller.json"

@@ -8,27 +8,37 @@ from typing import Any
 
 from aquajepa.benchmark.shards import ShardStore
 from aquajepa.benchmark.studies import REACTIVE, ControllerSpec
+from aquajepa.benchmark.trace import trace_store, write_traces
 from aquajepa.control.rollout import Controller, load_checked_model, run_episodes
 
 PROGRESS_EVERY = 10  # steps a worker batches into one progress message
 
 
-def build_controller(spec: ControllerSpec, models: dict[Path, Any], basis) -> Controller:
-    """The runnable controller of ``spec`` from already loaded (checked) models."""
+def build_controller(spec: ControllerSpec, models: dict[Path, Any], basis, trace: bool = False) -> Controller:
+    """The runnable controller of ``spec`` from already loaded (checked) models; ``trace``: a
+    planner keeps per-replan records (the reactive controller has none)."""
     from aquajepa.control.planner import EnsemblePredictor
     from aquajepa.control.rollout import PlannerController, ReactiveController
 
     if spec.method == REACTIVE:
         return ReactiveController(basis)
     return PlannerController(EnsemblePredictor([models[c] for c in spec.checkpoints]), basis,
-                             execution=spec.execution)
+                             execution=spec.execution, trace=trace)
 
 
 def run_and_store_batch(controller: Controller, spec: ControllerSpec, batch: Sequence, sensors, store: ShardStore,
                         study: str, factors: dict[str, dict[str, Any]],
-                        on_step: Callable[[], None] | None = None) -> None:
-    """Run one (controller, batch) unit and write the shards of its episodes that are not done yet."""
-    for result in run_episodes(controller, batch, sensors, on_step=on_step, skip_unused_images=True):
+                        on_step: Callable[[], None] | None = None, traces: ShardStore | None = None) -> None:
+    """Run one (controller, batch) unit and write the shards of its episodes that are not done yet.
+
+    ``traces``: where the per-replan traces go (``aquajepa.benchmark.trace``), written before
+    the shards, so that with tracing a shard implies its trace; None: no tracing.
+    """
+    results = run_episodes(controller, batch, sensors, on_step=on_step, skip_unused_images=True)
+    records = getattr(controller, "trace_records", None)
+    if traces is not None and records is not None:
+        write_traces(traces, spec, records, results)
+    for result in results:
         sid = result.scenario.scenario_id
         if store.is_done(spec, sid):
             continue
@@ -38,8 +48,10 @@ def run_and_store_batch(controller: Controller, spec: ControllerSpec, batch: Seq
 
 
 def _worker_unit(spec: ControllerSpec, batch: Sequence, threads: int, study: str,
-                 factors: dict[str, dict[str, Any]], sensors, out_dir: Path, queue) -> int:
-    """One (controller, batch) unit inside a worker process: load, run, write its shards.
+                 factors: dict[str, dict[str, Any]], sensors, out_dir: Path, queue,
+                 trace_dir: Path | None = None) -> int:
+    """One (controller, batch) unit inside a worker process: load, run, write its shards (and
+    traces into ``trace_dir`` when given).
 
     Returns the number of episodes it ran; progress (steps) goes to ``queue`` in blocks of PROGRESS_EVERY.
     """
@@ -49,7 +61,7 @@ def _worker_unit(spec: ControllerSpec, batch: Sequence, threads: int, study: str
 
     torch.set_num_threads(threads)
     models = {c: load_checked_model(c, spec.method) for c in spec.checkpoints}
-    controller = build_controller(spec, models, PrimitiveBasis.from_allocation())
+    controller = build_controller(spec, models, PrimitiveBasis.from_allocation(), trace=trace_dir is not None)
     pending = [0]
 
     def on_step() -> None:
@@ -58,7 +70,8 @@ def _worker_unit(spec: ControllerSpec, batch: Sequence, threads: int, study: str
             queue.put(pending[0])
             pending[0] = 0
 
-    run_and_store_batch(controller, spec, batch, sensors, ShardStore(out_dir), study, factors, on_step)
+    run_and_store_batch(controller, spec, batch, sensors, ShardStore(out_dir), study, factors, on_step,
+                        trace_store(trace_dir) if trace_dir is not None else None)
     if pending[0]:
         queue.put(pending[0])
     return len(batch)
@@ -66,8 +79,9 @@ def _worker_unit(spec: ControllerSpec, batch: Sequence, threads: int, study: str
 
 def run_plan_in_workers(plan: Sequence, workers: int, torch_threads: int | None, study: str,
                         factors: dict[str, dict[str, Any]], sensors, out_dir: Path,
-                        advance: Callable[[int], None]) -> None:
-    """Run the (controller, batch) units of ``plan`` in ``workers`` spawned processes, in plan order.
+                        advance: Callable[[int], None], trace_dir: Path | None = None) -> None:
+    """Run the (controller, batch) units of ``plan`` in ``workers`` spawned processes, in plan order
+    (tracing into ``trace_dir`` when given).
 
     Each unit is whole (same environments, same inference batch) wherever it runs, so the rows
     equal a serial run's. The first failing unit cancels the rest and its error is raised.
@@ -81,7 +95,8 @@ def run_plan_in_workers(plan: Sequence, workers: int, torch_threads: int | None,
     with context.Manager() as manager, ProcessPoolExecutor(min(workers, len(plan)), mp_context=context) as pool:
         progress = manager.Queue()
         futures = [pool.submit(_worker_unit, spec, list(batch), threads, study,
-                               {s.scenario_id: factors[s.scenario_id] for s in batch}, sensors, out_dir, progress)
+                               {s.scenario_id: factors[s.scenario_id] for s in batch}, sensors, out_dir, progress,
+                               trace_dir)
                    for spec, batch in plan]
 
         def drain() -> None:

@@ -26,7 +26,7 @@ import numpy as np
 import torch
 
 from aquajepa.control.candidates import PrimitiveBasis
-from aquajepa.control.planner import EnsemblePredictor, Predictor, RecedingHorizonPlanner
+from aquajepa.control.planner import EnsemblePredictor, PlanResult, Predictor, RecedingHorizonPlanner
 from aquajepa.control.reactive import reactive_command
 from aquajepa.facts import (
     ACTION_DIM,
@@ -126,13 +126,46 @@ class Controller(Protocol):
             ) -> tuple[np.ndarray, np.ndarray]: ...
 
 
+def replan_record(result: PlanResult, dvl_velocity: torch.Tensor, dvl_valid: torch.Tensor,
+                  goal_body: torch.Tensor) -> dict[str, np.ndarray]:
+    """What one replan saw and decided, per environment, for a per-replan trace (N leading).
+
+    ``chosen`` (N,) candidate index; ``v_hat`` (N, 3) m/s its residual-corrected ensemble-mean
+    prediction for the next replan (compare with that replan's ``dvl_velocity``); ``dvl_velocity``
+    (N, 3) m/s and ``dvl_valid`` (N,) as measured now (zeros while invalid); ``residual`` (N, 3) and
+    ``v_star`` (N, 3) m/s; ``goal_body`` (N, 3) m the goal displacement in the body frame and
+    ``goal_distance`` (N,) m its norm; ``cost_<term>`` (N,) each weighted term of J
+    (``COST_TERMS``) and ``cost_total`` of the chosen candidate; ``hold_index`` / ``hold_cost_total``:
+    the cheapest constant candidate (its K commands equal: what runs is what a held command gives).
+    """
+    assert result.candidates is not None and result.predicted_velocity is not None
+    assert result.target_velocity is not None
+    rows = torch.arange(result.best_index.shape[0])
+    candidates = result.candidates
+    constant = (candidates == candidates[:, :, :1]).all(dim=-1).all(dim=-1)  # (N, C); neutral hold always is
+    hold_costs = result.costs.masked_fill(~constant, float("inf"))
+    hold = hold_costs.argmin(dim=1)
+    record = {"chosen": result.best_index, "v_hat": result.predicted_velocity, "dvl_velocity": dvl_velocity,
+              "dvl_valid": dvl_valid, "residual": result.residual, "v_star": result.target_velocity,
+              "goal_body": goal_body, "goal_distance": torch.linalg.vector_norm(goal_body, dim=-1)}
+    record.update({f"cost_{name}": term[rows, result.best_index] for name, term in result.cost_terms.items()})
+    record.update(cost_total=result.costs[rows, result.best_index], hold_index=hold,
+                  hold_cost_total=result.costs[rows, hold])
+    return {name: value.detach().numpy().copy() for name, value in record.items()}
+
+
 class PlannerController:
-    """The shared planner driven by a predictor (one model, an ensemble or an oracle)."""
+    """The shared planner driven by a predictor (one model, an ensemble or an oracle).
+
+    ``trace=True`` keeps :func:`replan_record` of every replan in ``trace_records`` (cleared by
+    ``reset``); off by default, when a replan does no extra work.
+    """
 
     def __init__(self, predictor: Predictor, basis: PrimitiveBasis, use_residual: bool = True,
-                 execution: str = "sequence") -> None:
+                 execution: str = "sequence", trace: bool = False) -> None:
         self.predictor = predictor
         self.planner = RecedingHorizonPlanner(predictor, basis, use_residual=use_residual, execution=execution)
+        self.trace_records: list[dict[str, np.ndarray]] | None = [] if trace else None
 
     @property
     def needs_images(self) -> bool:
@@ -143,6 +176,8 @@ class PlannerController:
 
     def reset(self, batch: int) -> None:
         self.planner.reset(batch)
+        if self.trace_records is not None:
+            self.trace_records = []
 
     def act(self, obs: dict[str, np.ndarray], goal_body: np.ndarray, dvl_valid: np.ndarray
             ) -> tuple[np.ndarray, np.ndarray]:
@@ -165,9 +200,12 @@ class PlannerController:
                 n = proprio.shape[0]
                 inputs.update(camera=torch.zeros(n, 3, h, w), sonar=torch.zeros(n, 1, h, w))
         inputs["dvl_valid"] = torch.from_numpy(np.asarray(dvl_valid, dtype=np.float32))
-        result = self.planner.plan(inputs, torch.from_numpy(proprio[:, DVL_VELOCITY]),
-                                   torch.from_numpy(np.asarray(dvl_valid, dtype=bool)),
-                                   torch.from_numpy(goal_body.astype(np.float32)))
+        velocity = torch.from_numpy(proprio[:, DVL_VELOCITY])
+        valid = torch.from_numpy(np.asarray(dvl_valid, dtype=bool))
+        goal = torch.from_numpy(goal_body.astype(np.float32))
+        result = self.planner.plan(inputs, velocity, valid, goal)
+        if self.trace_records is not None:
+            self.trace_records.append(replan_record(result, velocity, valid, goal))
         return result.commands.numpy().astype(np.float64), result.best_index.numpy()
 
 
