@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import pytest
 import torch
 from torch import nn
@@ -23,7 +25,7 @@ from aquajepa.train.synthetic import SyntheticWindowDataset
 SIZE = (16, 24)
 EXPECTED_METHODS = {"aquajepa_base", "aquajepa_c", "aquajepa_s", "aquajepa_robust", "state_only", "supervised",
                     "recurrent", "wo_ema", "wo_margin", "wo_masks", "wo_modality_dropout", "supervised_nodrop",
-                    "recurrent_nodrop"}
+                    "recurrent_nodrop", "state_only_nodrop"}
 
 
 @pytest.fixture(scope="module")
@@ -47,8 +49,15 @@ def test_registry_has_exactly_the_methods_and_a_clear_error() -> None:
     for name in ("supervised", "recurrent"):
         cfg = registry.get(name)
         assert (cfg.exteroceptive_dropout, cfg.dvl_dropout) == (0.35, 0.35) and cfg.objective == "supervised"
-    for name in ("supervised_nodrop", "recurrent_nodrop"):
+    for name in ("supervised_nodrop", "recurrent_nodrop", "state_only_nodrop"):
         assert (registry.get(name).exteroceptive_dropout, registry.get(name).dvl_dropout) == (0.0, 0.0)
+    # State-only, a control of the ensemble, meets robust's DVL dropout (it has no camera or sonar
+    # to drop); its zero-dropout control differs from it in nothing else.
+    state_only = registry.get("state_only")
+    assert (state_only.exteroceptive_dropout, state_only.dvl_dropout) == (0.0, 0.35)
+    assert not (state_only.use_camera or state_only.use_sonar)
+    assert replace(registry.get("state_only_nodrop"), name="state_only", dvl_dropout=0.35,
+                   description=state_only.description) == state_only
     assert registry.get("wo_modality_dropout").exteroceptive_dropout == 0.0
     assert registry.get("wo_modality_dropout").dvl_dropout == 0.35
     assert registry.get("recurrent").transition == "recurrent"

@@ -46,6 +46,7 @@ METHOD_LABELS = {
     "aquajepa_robust": "AquaJEPA-robust",
     "supervised_nodrop": "Supervised dynamics (no dropout)",
     "recurrent_nodrop": "Recurrent world model (no dropout)",
+    "state_only_nodrop": "State-only (no DVL dropout)",
     "wo_ema": "w/o EMA target",
     "wo_margin": "w/o action margin",
     "wo_masks": "w/o explicit masks",

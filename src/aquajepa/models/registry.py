@@ -125,13 +125,19 @@ _RECURRENT = replace(_SUPERVISED, name="recurrent", transition="recurrent",
                      description="recurrent world model: supervised, GRUCell transition per command; "
                                  "robust's dropout schedule")
 
+# The ensemble's controls are trained with robust's corruption schedule (paper, "The ensemble
+# comparison matches AquaJEPA-robust's sensor-corruption schedule"; docs/training.md "Methods"):
+# for state-only that is its DVL dropout (it sees no camera or sonar to drop).
+_STATE_ONLY = replace(_BASE, name="state_only", use_camera=False, use_sonar=False, dvl_dropout=ROBUST_DROPOUT,
+                      description="state-only: both exteroceptive streams masked; proprio only; "
+                                  "robust's DVL dropout 0.35")
+
 METHODS: dict[str, MethodConfig] = {m.name: m for m in (
     _BASE,
     replace(_BASE, name="aquajepa_c", use_sonar=False, description="AquaJEPA-C: sonar permanently masked"),
     replace(_BASE, name="aquajepa_s", use_camera=False, description="AquaJEPA-S: camera permanently masked"),
     _ROBUST,
-    replace(_BASE, name="state_only", use_camera=False, use_sonar=False,
-            description="state-only: both exteroceptive streams masked; proprio only"),
+    _STATE_ONLY,
     _SUPERVISED,
     _RECURRENT,
     replace(_ROBUST, name="wo_ema", target="online",
@@ -146,6 +152,8 @@ METHODS: dict[str, MethodConfig] = {m.name: m for m in (
             description="supervised dynamics, zero-dropout control (seed-wise study)"),
     replace(_RECURRENT, name="recurrent_nodrop", exteroceptive_dropout=0.0, dvl_dropout=0.0,
             description="recurrent world model, zero-dropout control (seed-wise study)"),
+    replace(_STATE_ONLY, name="state_only_nodrop", dvl_dropout=0.0,
+            description="state-only, zero-dropout control (no DVL dropout); in no study by default"),
 )}
 
 
