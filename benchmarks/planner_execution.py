@@ -14,7 +14,11 @@ Pairing is by construction (same scenarios, same worlds). Learned checkpoints co
 ``--models DIR`` (``DIR/<method>/seed<S>``, e.g. ``RUN/models`` of ``aquajepa reproduce``)::
 
     python benchmarks/planner_execution.py --models runs/x/models --methods aquajepa_robust,aquajepa_base \
-        --seeds 11 [--replicates 1] [--oracle] [--duration 55]
+        --seeds 11 [--replicates 1] [--oracle] [--duration 55] [--executions sequence] [--trace DIR]
+
+Any registered method runs (``state_only_nodrop`` too, which no study holds). ``--trace DIR``
+writes the learned planners' per-replan traces (``aquajepa.benchmark.trace``) into
+``DIR/<execution>/<method>/seed-1/``, for ``benchmarks/trace_summary.py DIR/<execution>``.
 """
 
 from __future__ import annotations
@@ -28,6 +32,8 @@ import numpy as np
 import torch
 
 from aquajepa.benchmark.diagnostics import OracleController
+from aquajepa.benchmark.studies import ENSEMBLE_SEED, ControllerSpec
+from aquajepa.benchmark.trace import trace_store, write_traces
 from aquajepa.control.candidates import PrimitiveBasis, candidate_names
 from aquajepa.control.planner import EXECUTIONS, EnsemblePredictor
 from aquajepa.control.rollout import PlannerController, load_checked_model, run_episodes
@@ -73,6 +79,8 @@ def main() -> None:
     parser.add_argument("--duration", type=float, default=55.0, help="episode length (s)")
     parser.add_argument("--oracle", action="store_true", help="also the simulator oracle (slow)")
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--executions", default=",".join(EXECUTIONS), help="comma-separated, of sequence, first")
+    parser.add_argument("--trace", type=Path, help="write the learned planners' per-replan traces here")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     scenarios = [replace(s, duration=args.duration) for s in factorial_scenarios(args.replicates)]
@@ -84,24 +92,33 @@ def main() -> None:
         members = [load_checked_model(args.models / method / f"seed{s}", method) for s in seeds]
         predictor = EnsemblePredictor(members)
         size = predictor.image_size
-        controllers.append((method, lambda execution, p=predictor: (PlannerController(p, basis, execution=execution),
-                                                                      None)))
+        controllers.append((method, lambda execution, p=predictor: (
+            PlannerController(p, basis, execution=execution, trace=args.trace is not None), None)))
     if args.oracle:
         def oracle(execution):
             controller = OracleController(basis, execution=execution)
+            if args.trace is not None:
+                controller.trace_records = []  # the oracle is a PlannerController: trace it too
             return controller, controller.env_factory
         controllers.append(("oracle", oracle))
     sensors = SensorConfig(image_height=size[0], image_width=size[1])
     print(f"{len(scenarios)} scenarios x {args.duration:g} s, images {size[0]}x{size[1]}, members {seeds}")
     print("| controller | execution | success | final error m | command TV | ramp share | mean abs surge residual m/s | wall s |")
     print("|---|---|---|---|---|---|---|---|")
+    executions = [e for e in args.executions.split(",") if e]
+    unknown = sorted(set(executions) - set(EXECUTIONS))
+    if unknown:
+        raise SystemExit(f"error: --executions: unknown {unknown}; choose from {', '.join(EXECUTIONS)}")
     for label, make in controllers:
-        for execution in EXECUTIONS:
+        for execution in executions:
             controller, env_factory = make(execution)
             traced = TracingController(controller)
             start = time.perf_counter()
             results = run_episodes(traced, scenarios, sensors, env_factory=env_factory, skip_unused_images=True)
             print(summarize(label, execution, results, traced.residuals, time.perf_counter() - start), flush=True)
+            if controller.trace_records is not None:
+                write_traces(trace_store(args.trace / execution), ControllerSpec(label, ENSEMBLE_SEED),
+                             controller.trace_records, results)
 
 
 if __name__ == "__main__":
