@@ -94,6 +94,22 @@ def test_oracle_rollout_equals_an_independent_copy_and_step(basis):
         np.testing.assert_allclose(profile, sonar_profile(obs["sonar"]), rtol=0, atol=1e-7)
         np.testing.assert_allclose(out["dv"][0, 0, c].numpy(), dv, atol=1e-6)
         np.testing.assert_allclose(out["sonar_profile"][0, 0, c].numpy(), profile, atol=1e-7)
+    # Every candidate of the batched call (prefix tree, worlds stepped together, one sonar stack)
+    # equals the plain one-candidate path bit for bit (as float32): the ramps, pulses and holds of
+    # the library share prefixes, and a repeated candidate is rolled out once.
+    sequences = candidates[0].double().numpy()
+    assert len({s[:2].tobytes() for s in sequences}) < len({s.tobytes() for s in sequences})
+    for c, sequence in enumerate(sequences):
+        dv, profile = oracle.rollout_with_sonar(0, sequence)
+        assert out["dv"][0, 0, c].numpy().tobytes() == dv.astype(np.float32).tobytes(), c
+        assert out["sonar_profile"][0, 0, c].numpy().tobytes() == profile.astype(np.float32).tobytes(), c
+    repeated = candidates.clone()
+    repeated[0, 5] = repeated[0, 7]
+    again = oracle({}, repeated, torch.full((1, 1), 0.5))
+    assert torch.equal(again["dv"][0, 0, 5], out["dv"][0, 0, 7])
+    keep = [c for c in range(candidates.shape[1]) if c != 5]
+    assert torch.equal(again["dv"][..., keep, :], out["dv"][..., keep, :])
+    assert torch.equal(again["sonar_profile"][..., keep, :], out["sonar_profile"][..., keep, :])
     assert out["sonar_profile"][0, 0, :, :11].mean() > 0.02  # the pillar is in the near range
     assert out["dv"][0, 0].abs().amax() > 0.05  # the candidates really differ
     with pytest.raises(ValueError, match="bound to 1"):

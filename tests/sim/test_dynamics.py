@@ -6,9 +6,12 @@ import numpy as np
 import pytest
 
 from aquajepa.sim import Scenario, UnderwaterEnv
+from aquajepa.sim.frames import rotation_entries
 from aquajepa.sim.vehicle import (
     BLUEROV2_HEAVY,
     BLUEROV2_HEAVY_T200,
+    Hydrodynamics,
+    ThrusterBank,
     ThrusterDrive,
     VehicleParams,
     thrust_curve,
@@ -208,3 +211,28 @@ def test_surge_speed_at_the_planner_clip(params, expected):
         env.step(command, observe=False)
     surge = (env.data.xmat[env.body].reshape(3, 3).T @ env.data.qvel[:3])[0]
     assert surge == pytest.approx(expected, abs=0.003)
+
+
+@pytest.mark.parametrize("params", [BLUEROV2_HEAVY, BLUEROV2_HEAVY_T200], ids=["stonefish", "t200"])
+def test_batched_forces_equal_the_scalar_forces_bit_for_bit(params):
+    # The oracle's candidate worlds step together through Hydrodynamics.wrench_batch and a
+    # ThrusterBank; each row must be exactly the scalar physics of that vehicle (random states,
+    # commands with stopped thrusters, an all-zero command and vehicles at rest).
+    rng = np.random.default_rng(7)
+    count = 200
+    commands = rng.uniform(-0.45, 0.45, (count, 8))
+    commands[rng.uniform(size=(count, 8)) < 0.3] = 0.0
+    commands[0] = 0.0
+    efficiency = rng.uniform(0.82, 0.88, 8)
+    quaternions = rng.normal(size=(count, 4))
+    quaternions /= np.linalg.norm(quaternions, axis=1, keepdims=True)
+    qvel = rng.normal(0.0, 0.3, (count, 6))
+    qvel[:2] = 0.0
+    current = [0.12, -0.07, 0.0]
+    hydro = Hydrodynamics(params)
+    force, torque = hydro.wrench_batch(qvel, rotation_entries(*quaternions.T), current, 0.02,
+                                       ThrusterBank(commands, efficiency, params))
+    for i in range(count):
+        f, t = hydro.wrench(qvel[i], rotation_entries(*quaternions[i]), current, 0.02,
+                            ThrusterDrive(commands[i], efficiency, params))
+        assert force[i].tolist() == f and torque[i].tolist() == t, i

@@ -224,3 +224,36 @@ def test_obstacle_and_seabed_contacts_are_reported_apart():
         seabed.append(info["seabed_contact"])
         assert not info["obstacle_contact"]
     assert any(seabed) and info["collision"]
+
+
+def test_copies_of_a_world_step_together_exactly_as_the_env_steps_alone():
+    # The oracle's candidate worlds: copies of one env's state, each holding its own command, step
+    # together (integrate_copies) and must end where the env's own physics step takes each, bit for
+    # bit, against the pillar (contacts: the solver's warm start is part of the state) as in open water.
+    import copy
+
+    import mujoco
+
+    scenario, surge = _facing_first_pillar()
+    env = UnderwaterEnv(scenario)
+    env.reset(observe=False)
+    for _ in range(12):  # 0.2 s before it first touches the pillar
+        env.step(surge, observe=False)
+    rng = np.random.default_rng(3)
+    commands = np.stack([surge, np.zeros(8), rng.uniform(-0.45, 0.45, 8), -surge])
+    live = env.data.qpos.copy(), env.data.qvel.copy()
+    copies = [mujoco.MjData(env.model) for _ in commands]
+    for data in copies:
+        mujoco.mj_copyData(data, env.model, env.data)
+    twins = [copy.deepcopy(env) for _ in commands]
+    contacts = 0
+    for _ in range(5):
+        env.integrate_copies(copies, commands)
+        for twin, command in zip(twins, commands, strict=True):
+            contacts += twin._integrate(twin.drive(command))[0]
+    for data, twin in zip(copies, twins, strict=True):
+        for field in ("qpos", "qvel", "qacc_warmstart", "xpos", "xmat", "geom_xpos"):
+            assert getattr(data, field).tobytes() == getattr(twin.data, field).tobytes(), field
+    assert contacts > 0  # the surging copy pressed against the pillar
+    np.testing.assert_array_equal(env.data.qpos, live[0])  # the env itself did not move
+    np.testing.assert_array_equal(env.data.qvel, live[1])

@@ -89,3 +89,37 @@ def test_proprio_layout_and_units_at_rest():
     assert np.linalg.norm(p[9:13]) == pytest.approx(1.0, abs=1e-3)
     assert p[13] == pytest.approx(2.0 * 1025 * 9.81, rel=0.01)  # gauge pressure at 2 m, Pa
     assert p[14] == pytest.approx(3.0, abs=0.2)
+
+
+def test_echoes_and_noise_of_many_worlds_equal_each_world_alone():
+    # Sonar.echoes_many (the oracle's candidate worlds) and a stacked Sonar.add_noise (one step's
+    # noise draw, NOISE_CHUNK images per pass) give each world's own echoes and observe, bit for bit;
+    # the blur equals the plain separable sum of shifted images.
+    import mujoco
+
+    from aquajepa.sim.sensors import NOISE_CHUNK, SensorConfig, blur2d, gaussian_kernel, noise_rng
+
+    scenario = next(s for s in factorial_scenarios(1) if s.layout == "north_slalom")
+    env = UnderwaterEnv(scenario, SensorConfig(image_height=24, image_width=32))
+    env.reset(observe=False)
+    rng = np.random.default_rng(0)
+    worlds = []
+    for _ in range(2 * NOISE_CHUNK + 1):
+        data = mujoco.MjData(env.model)
+        mujoco.mj_copyData(data, env.model, env.data)
+        data.qpos[:2] += rng.uniform(-2.0, 6.0, 2)
+        yaw = rng.uniform(-1.0, 1.0)
+        data.qpos[3:7] = (np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2))
+        mujoco.mj_kinematics(env.model, data)
+        worlds.append(data)
+    many = env.sonar.echoes_many(worlds)
+    alone = np.stack([env.sonar.echoes(data) for data in worlds])
+    assert many.tobytes() == alone.tobytes() and (alone > 0).mean() > 0.01
+    images = env.sonar.add_noise(many, noise_rng(scenario.seed, 9, "sonar"))
+    for data, image in zip(worlds, images, strict=True):
+        assert image.tobytes() == env.sonar.observe(data, noise_rng(scenario.seed, 9, "sonar")).tobytes()
+    kernel = gaussian_kernel(3, 0.6)
+    padded = np.pad(alone, [(0, 0), (1, 1), (1, 1)], mode="edge")
+    rows = sum(kernel[i] * padded[..., i:i + alone.shape[2]] for i in range(3))
+    plain = sum(kernel[i] * rows[..., i:i + alone.shape[1], :] for i in range(3))
+    assert blur2d(alone, kernel).tobytes() == plain.tobytes()

@@ -24,7 +24,7 @@ from aquajepa.sim.sensors import (
     noise_rng,
     pressure_measure,
 )
-from aquajepa.sim.vehicle import BLUEROV2_HEAVY, Hydrodynamics, ThrusterDrive, VehicleParams
+from aquajepa.sim.vehicle import BLUEROV2_HEAVY, Hydrodynamics, ThrusterBank, ThrusterDrive, VehicleParams
 from aquajepa.sim.water import current_vector
 
 CLEARANCE_HORIZON = 20.0  # m: clearances beyond this are reported as this value
@@ -161,6 +161,27 @@ class UnderwaterEnv(gym.Env):
                     seabed = True  # the only other geoms: the hull and the seabed plane
         mujoco.mj_kinematics(m, d)
         return obstacle, seabed
+
+    def integrate_copies(self, datas: list[mujoco.MjData], commands: np.ndarray) -> None:
+        """One control step (0.1 s) of several copies of this world at once: ``datas[i]`` (MjData
+        of this model, e.g. copies of ``self.data``) holds ``commands[i]`` (N, 8) with this
+        scenario's efficiencies and current. Each copy ends exactly where ``_integrate`` would
+        take it, bit for bit (the hydrodynamic and thruster forces of all copies are computed
+        together, ``Hydrodynamics.wrench_batch``, one ``mj_step`` per copy); contacts are not
+        reported. For the oracle's candidate rollouts; ``self.data`` is not touched unless listed."""
+        m, dt, body = self.model, self.model.opt.timestep, self.body
+        bank = ThrusterBank(commands, self.efficiency, self.params)
+        for _ in range(self.substeps):
+            quaternion = np.array([d.qpos[3:7] for d in datas])
+            qvel = np.array([d.qvel[:6] for d in datas])
+            xmat = rotation_entries(quaternion[:, 0], quaternion[:, 1], quaternion[:, 2], quaternion[:, 3])
+            force, torque = self.hydro.wrench_batch(qvel, xmat, self._current, dt, bank)
+            for d, f, t in zip(datas, force, torque, strict=True):
+                d.xfrc_applied[body, :3] = f
+                d.xfrc_applied[body, 3:] = t
+                mujoco.mj_step(m, d)
+        for d in datas:
+            mujoco.mj_kinematics(m, d)
 
     # -- sensing ------------------------------------------------------------------------------
     def _observe(self, observe: bool) -> dict[str, np.ndarray]:

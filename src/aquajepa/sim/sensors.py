@@ -19,6 +19,7 @@ from aquajepa.sim.water import jerlov_coefficients
 
 SEABED_REFLECTIVITY = 0.5
 _STREAMS = {"camera": 1, "sonar": 2, "imu": 3, "dvl": 4, "pressure": 5}
+NOISE_CHUNK = 4  # sonar images per pass of Sonar.add_noise
 
 
 @dataclass(frozen=True)
@@ -88,12 +89,28 @@ def gaussian_kernel(size: int = 5, sigma: float = 1.0) -> np.ndarray:
 
 
 def blur2d(image: np.ndarray, kernel: np.ndarray) -> np.ndarray:
-    """Separable same-size blur with edge padding over the last two axes; ``image`` (..., H, W)."""
+    """Separable same-size blur with edge padding over the last two axes; ``image`` (..., H, W).
+
+    Along W, then along H; each pass sums ``kernel[i] x shifted image`` in kernel order (float64
+    for a float64 kernel), accumulated in place."""
     r = len(kernel) // 2
     padded = np.pad(image, [(0, 0)] * (image.ndim - 2) + [(r, r), (r, r)], mode="edge")
     h, w = image.shape[-2:]
-    rows = sum(kernel[i] * padded[..., i:i + w] for i in range(len(kernel)))
-    return sum(kernel[i] * rows[..., i:i + h, :] for i in range(len(kernel)))
+    rows = _weighted_shifts(padded, kernel, w, axis=-1)
+    return _weighted_shifts(rows, kernel, h, axis=-2)
+
+
+def _weighted_shifts(array: np.ndarray, kernel: np.ndarray, size: int, axis: int) -> np.ndarray:
+    """sum_i kernel[i] * array[i:i + size] along ``axis`` (-1 or -2), summed in the order of i."""
+    def shifted(i: int) -> np.ndarray:
+        return array[..., i:i + size] if axis == -1 else array[..., i:i + size, :]
+
+    total = kernel[0] * shifted(0)
+    term = np.empty_like(total)
+    for i in range(1, len(kernel)):
+        np.multiply(kernel[i], shifted(i), out=term)
+        total += term
+    return total
 
 
 class Camera:
@@ -186,18 +203,24 @@ class Sonar:
         self._dist = np.zeros(self._nray)
         self._geom = np.zeros(self._nray, dtype=np.int32)
         self._normal = np.zeros(self._nray * 3)
+        self._fans: tuple[np.ndarray, ...] | None = None  # echoes_many's ray buffers (N worlds)
         # Stonefish blurs 5x5 (sigma 1) at 512 x 500; at our ~4x coarser grid that is 3x3, sigma 0.6.
         self._kernel = gaussian_kernel(3, 0.6)
         self.bin_width = (config.sonar_max_range - config.sonar_min_range) / config.sonar_bins
 
-    def cast(self, data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Ray fan from the sonar: distances (nray,), geom ids, world normals (nray, 3), world dirs."""
+    def cast(self, data: mujoco.MjData, out: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Ray fan from the sonar: distances (nray,), geom ids, world normals (nray, 3), world dirs.
+
+        ``out``: (distances, geom ids, normals (nray * 3,)) arrays to fill instead of this sonar's
+        own buffers (which the next call overwrites)."""
+        dist, geom, normal = out if out is not None else (self._dist, self._geom, self._normal)
         rot = data.xmat[self.vehicle_body].reshape(3, 3)
         origin = data.xpos[self.vehicle_body] + rot @ self.mount
         dirs = self._dirs_body @ rot.T
         mujoco.mj_multiRay(self.model, data, origin, dirs.reshape(-1), None, 1, self.vehicle_body,
-                           self._geom, self._dist, self._normal, self._nray, self.config.sonar_max_range)
-        return self._dist, self._geom, self._normal.reshape(-1, 3), dirs
+                           geom, dist, normal, self._nray, self.config.sonar_max_range)
+        return dist, geom, normal.reshape(-1, 3), dirs
 
     def observe(self, data: mujoco.MjData, rng: np.random.Generator) -> np.ndarray:
         """Polar intensity image float32 (beams, bins) in [0, 1]."""
@@ -205,29 +228,56 @@ class Sonar:
 
     def echoes(self, data: mujoco.MjData) -> np.ndarray:
         """The noise-free echo image float32 (beams, bins) before noise, blur and gain."""
+        return self.echoes_many([data])[0]
+
+    def echoes_many(self, datas: list[mujoco.MjData]) -> np.ndarray:
+        """Echo images (N, beams, bins) of N worlds of this model (e.g. the oracle's candidate
+        worlds): one ray fan per world, then the intensities and range binning of every hit at
+        once. Image i is what ``echoes(datas[i])`` would be on its own (elementwise operations,
+        each bin summing its rays in the fan's order)."""
         cfg = self.config
-        dist, geom, normal, dirs = self.cast(data)
+        count = len(datas)
+        if self._fans is None or len(self._fans[0]) < count:  # ray buffers, kept between calls
+            self._fans = (np.zeros((count, self._nray)), np.zeros((count, self._nray), dtype=np.int32),
+                          np.zeros((count, self._nray * 3)), np.zeros((count, self._nray, 3)))
+        dist, geom, normal, dirs = (buffer[:count] for buffer in self._fans)
+        for i, data in enumerate(datas):
+            dirs[i] = self.cast(data, (dist[i], geom[i], normal[i]))[3]
         hit = (dist >= cfg.sonar_min_range) & (dist < cfg.sonar_max_range) & (geom >= 0)
-        lambert = np.clip(-(normal * dirs).sum(axis=1), 0.0, 1.0)
+        n = normal.reshape(count, -1, 3)
+        # Lambert's cosine -n . d, summed x, y, z in that order (as numpy's sum over the last axis).
+        cosine = n[..., 0] * dirs[..., 0] + n[..., 1] * dirs[..., 1] + n[..., 2] * dirs[..., 2]
+        lambert = np.clip(-cosine, 0.0, 1.0)
         intensity = lambert * self.reflectivity[np.where(geom >= 0, geom, 0)] * self._taper
         bins = ((dist - cfg.sonar_min_range) / self.bin_width).astype(np.int64)
-        flat = self._beam_of_ray[hit] * cfg.sonar_bins + bins[hit]
-        image = np.bincount(flat, weights=intensity[hit], minlength=cfg.sonar_beams * cfg.sonar_bins)
-        return image.reshape(cfg.sonar_beams, cfg.sonar_bins).astype(np.float32) * (1 / cfg.sonar_full_bin_rays)
+        pixels = cfg.sonar_beams * cfg.sonar_bins
+        flat = np.arange(count)[:, None] * pixels + self._beam_of_ray * cfg.sonar_bins + bins
+        image = np.bincount(flat[hit], weights=intensity[hit], minlength=count * pixels)
+        return image.reshape(count, cfg.sonar_beams, cfg.sonar_bins).astype(np.float32) * (1 / cfg.sonar_full_bin_rays)
 
     def add_noise(self, echoes: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """Noise, blur, gain and clamp on echo images (N, beams, bins) that share one step's
         noise draw ``rng`` (e.g. the oracle's candidate worlds at t+K: the live sonar of that step
-        would draw exactly this noise); each image equals what ``observe`` makes of it."""
+        would draw exactly this noise); each image equals what ``observe`` makes of it. The
+        images are processed NOISE_CHUNK at a time (elementwise and per-image work: the same
+        numbers, with the float64 temporaries of a chunk in cache)."""
         cfg = self.config
         shape = echoes.shape[1:]
-        image = np.array(echoes, dtype=np.float32)  # a float32 copy, scaled in place as before
-        image *= rng.normal(1.0, cfg.sonar_noise_multiplicative, size=(cfg.sonar_beams, 1))
-        speckle = table_noise(rng, UNIT_MEAN_RAYLEIGH_TABLE, shape)
-        image *= (1 - cfg.sonar_speckle) + cfg.sonar_speckle * speckle
-        image = blur2d(image, self._kernel) * cfg.sonar_gain
-        image += (cfg.sonar_gain * cfg.sonar_noise_additive) * table_noise(rng, STANDARD_NORMAL_TABLE, shape)
-        return np.clip(image, 0.0, 1.0).astype(np.float32)
+        # The draws in their fixed order: per-beam gain, speckle, additive noise.
+        beam_gain = rng.normal(1.0, cfg.sonar_noise_multiplicative, size=(cfg.sonar_beams, 1))
+        speckle = (1 - cfg.sonar_speckle) + cfg.sonar_speckle * table_noise(rng, UNIT_MEAN_RAYLEIGH_TABLE, shape)
+        additive = (cfg.sonar_gain * cfg.sonar_noise_additive) * table_noise(rng, STANDARD_NORMAL_TABLE, shape)
+        out = np.empty(echoes.shape, dtype=np.float32)
+        for start in range(0, len(echoes), NOISE_CHUNK):
+            image = np.array(echoes[start:start + NOISE_CHUNK], dtype=np.float32)  # float32, scaled in place
+            image *= beam_gain
+            image *= speckle
+            blurred = blur2d(image, self._kernel)
+            blurred *= cfg.sonar_gain
+            blurred += additive
+            np.clip(blurred, 0.0, 1.0, out=blurred)
+            out[start:start + NOISE_CHUNK] = blurred
+        return out
 
     def bin_of_range(self, r: float) -> int:
         """Index of the range bin that holds range ``r`` m."""

@@ -241,6 +241,47 @@ class ThrusterDrive:
         return out
 
 
+class ThrusterBank:
+    """:class:`ThrusterDrive` for N commands at once (N copies of one world, e.g. the oracle's
+    candidate rollouts): ``body_wrench(nu (N, 6)) -> (N, 6)`` equals ``ThrusterDrive(commands[i],
+    efficiency, params).body_wrench(nu[i])`` bit for bit (same operations in the same order,
+    elementwise; the allocation entries the scalar drive skips are exact zeros here).
+    ``tests/sim/test_dynamics.py`` checks the equality."""
+
+    def __init__(self, commands: np.ndarray, efficiency: np.ndarray, params: VehicleParams = BLUEROV2_HEAVY) -> None:
+        commands = np.asarray(commands, dtype=float)
+        self.inflow_dependent = params.thruster_model == "stonefish"
+        if not self.inflow_dependent:
+            self.fixed = np.array([thrust_wrench(c, efficiency, params) for c in commands]).reshape(-1, 6)
+            return
+        d = params.propeller_diameter
+        area = math.pi * d * d / 4.0
+        k3 = 2.0 * params.thrust_coefficient / math.pi
+        allocation = allocation_matrix(params)  # (6, 8)
+        # (8, 6): thruster i's allocation column, with the entries ThrusterDrive drops set to 0.
+        self.columns = np.where(np.abs(allocation) > 1e-12, allocation, 0.0).T.copy()
+        n = commands * params.max_rpm / 60.0  # (N, 8) rev/s
+        self.running = n != 0.0
+        self.scale = 2.0 * params.water_density * area * np.asarray(efficiency, dtype=float)  # (8,)
+        self.k2dn = STONEFISH_K2 * d * n
+        self.k3d2n2 = k3 * d * d * n * n
+        self.sign = np.where(n >= 0.0, 1.0, -1.0)
+
+    def body_wrench(self, nu: np.ndarray) -> np.ndarray:
+        """(N, 6) N and N m for the body velocities relative to the water ``nu`` (N, 6)."""
+        if not self.inflow_dependent:
+            return self.fixed
+        w = np.zeros((len(nu), 8))
+        for j in range(6):  # w_i = sum_j a_ij nu_j, in ThrusterDrive's order
+            w += self.columns[:, j] * nu[:, j:j + 1]
+        thrust = self.sign * self.scale * (STONEFISH_K1 * w * w + self.k2dn * w + self.k3d2n2)
+        thrust = np.where(self.running, thrust, 0.0)  # a stopped rotor gives no thrust
+        out = np.zeros((len(nu), 6))
+        for i in range(8):
+            out += thrust[:, i:i + 1] * self.columns[i]
+        return out
+
+
 class Hydrodynamics:
     """Fossen's 6-DOF marine forces applied to a MuJoCo free body every physics step.
 
@@ -270,6 +311,8 @@ class Hydrodynamics:
         self.net_buoyancy = params.buoyancy - params.weight  # N, +2.3 for the default vehicle
         # B r_cb: the buoyancy moment about the CoG is (B r_cb) x (world up in the body frame).
         self.buoyancy_arm = [params.buoyancy * float(v) for v in params.center_of_buoyancy]
+        # The same coefficients as arrays (6,), for wrench_batch.
+        self._mass, self._lin, self._quad = (np.array(v) for v in (self.mass, self.lin, self.quad))
 
     def wrench(self, qvel, xmat, current, dt: float, thrust_body) -> tuple[list[float], list[float]]:
         """World force and torque (each 3 floats) on the body at its CoM.
@@ -303,3 +346,33 @@ class Hydrodynamics:
         my = r10 * tau[3] + r11 * tau[4] + r12 * tau[5]
         mz = r20 * tau[3] + r21 * tau[4] + r22 * tau[5]
         return [fx, fy, fz], [mx, my, mz]
+
+    def wrench_batch(self, qvel: np.ndarray, xmat, current, dt: float, thrust_body) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`wrench` for N copies of the vehicle at once: ``qvel`` (N, 6), ``xmat`` nine (N,)
+        arrays (row-major body-to-world entries, as ``frames.rotation_entries`` of arrays gives),
+        ``thrust_body`` a :class:`ThrusterBank` or fixed body wrenches (N, 6) -> world force (N, 3)
+        and torque (N, 3). Row i equals ``wrench`` of vehicle i bit for bit: the same elementwise
+        operations in the same order (``math.expm1``, as the scalar form, not numpy's SIMD one,
+        which differs in the last bit); ``tests/sim/test_dynamics.py`` checks it."""
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = xmat
+        vx, vy, vz = qvel[:, 0] - current[0], qvel[:, 1] - current[1], qvel[:, 2] - current[2]
+        nu = np.stack([r00 * vx + r10 * vy + r20 * vz, r01 * vx + r11 * vy + r21 * vz,
+                       r02 * vx + r12 * vy + r22 * vz, qvel[:, 3], qvel[:, 4], qvel[:, 5]], axis=1)
+        if isinstance(thrust_body, ThrusterBank):
+            thrust_body = thrust_body.body_wrench(nu)
+        net = self.net_buoyancy
+        bx, by, bz = self.buoyancy_arm
+        restoring = np.stack([net * r20, net * r21, net * r22,
+                              by * r22 - bz * r21, bz * r20 - bx * r22, bx * r21 - by * r20], axis=1)
+        c = self._lin + self._quad * np.abs(nu)
+        x = c * dt / self._mass
+        decay = np.fromiter(map(math.expm1, (-x).ravel().tolist()), dtype=float, count=x.size).reshape(x.shape)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            factor = np.where(x > 0.0, -decay / x, 1.0)
+        tau = (thrust_body + restoring - c * nu) * factor
+        t0, t1, t2, t3, t4, t5 = tau.T
+        force = np.stack([r00 * t0 + r01 * t1 + r02 * t2, r10 * t0 + r11 * t1 + r12 * t2,
+                          r20 * t0 + r21 * t1 + r22 * t2 + self.weight], axis=1)
+        torque = np.stack([r00 * t3 + r01 * t4 + r02 * t5, r10 * t3 + r11 * t4 + r12 * t5,
+                           r20 * t3 + r21 * t4 + r22 * t5], axis=1)
+        return force, torque
