@@ -5,11 +5,16 @@ the DVL) and ``oracle`` (the shared planner whose model is the simulator: exact 
 of every candidate and the sonar profile at t+K) on the 120 scenarios of
 ``factorial_scenarios(5)`` (55 s, the paper's DVL-loss schedule), and prints the calibration
 table (success overall / nominal / shifted, by layout and Jerlov level, final error, obstacle
-collisions, seabed contacts) and PASS/FAIL for each pre-registered criterion of
-docs/benchmark-calibration.md. No learned model is involved.
+collisions, seabed contacts, CPU seconds per episode) and PASS/FAIL for each pre-registered
+criterion of docs/benchmark-calibration.md, judged by ``aquajepa.benchmark.calibration`` (the
+one place of the criteria; the report's "Benchmark calibration" section uses it too). No learned
+model is involved. Rows (``--json``) carry the closed-loop record's names: ``method``,
+``success``, ``final_error``, ``collision`` (obstacle contact), ``seabed_contact``,
+``min_clearance``, the scenario factors and ``cpu_s`` (the unit's CPU time per episode).
 
-The camera is rendered at 32 x 40 (``--image-size``): none of the three controllers reads it;
-the sonar fan is the default one (96 beams x 128 bins). Work is split into (controller, chunk)
+The camera is 32 x 40 (``--image-size``), rendered only at the reset and for the reactive law
+(none of the three reads it, and only reactive the sonar: ``skip_unused_images``, as the study
+runner, leaves the episodes unchanged); the sonar fan is the default one (96 beams x 128 bins). Work is split into (controller, chunk)
 units run by ``--workers`` spawned processes (one torch thread each); episodes are independent,
 so the rows do not depend on the split.
 
@@ -28,21 +33,9 @@ import os
 import resource
 import sys
 import time
-from collections import defaultdict
 
-import numpy as np
-
-CONTROLLERS = ("blind", "reactive", "oracle")
-# Criteria of docs/benchmark-calibration.md (pre-registered).
-BLIND_MAX = 0.35
-REACTIVE_MAX = 0.60
-REACTIVE_SHIFT_RATIO = 0.6
-ORACLE_NOMINAL_MIN = 0.95
-ORACLE_SHIFTED_MIN = 0.70
-# Hull-obstacle distance (m) at or below which a step counts as an obstacle contact when the
-# trajectory predates the env's separate contact flags (the BEFORE measurement).
-CONTACT_CLEARANCE = 1e-3
-
+from aquajepa.benchmark.calibration import DIAGNOSTIC_CONTROLLERS as CONTROLLERS
+from aquajepa.benchmark.calibration import evaluate_criteria, summarize
 
 VEHICLES = ("paper", "t200")  # BLUEROV2_HEAVY (Stonefish thrusters) or BLUEROV2_HEAVY_T200
 
@@ -82,95 +75,35 @@ def run_unit(name: str, scenario_dicts: list[dict], image_size: tuple[int, int],
     sensors = SensorConfig(image_height=image_size[0], image_width=image_size[1])
     controller, factory = _build(name, execution, vehicle)
     cpu0 = time.process_time()
-    results = run_episodes(controller, scenarios, sensors, env_factory=factory)
+    # No diagnostic controller reads the camera and only reactive the sonar: the others' episodes
+    # are the same without rendering them between replans (as the study runner runs them).
+    results = run_episodes(controller, scenarios, sensors, env_factory=factory, skip_unused_images=True)
     cpu = (time.process_time() - cpu0) / len(scenarios)
-    rows = []
-    for result in results:
-        traj, metrics = result.trajectory, result.metrics
-        if "obstacle_contact" in traj:
-            obstacle = bool(np.any(traj["obstacle_contact"]))
-            seabed = bool(np.any(traj["seabed_contact"]))
-        else:  # today's trajectories: any contact; an obstacle contact shows as zero clearance
-            obstacle = bool(np.min(traj["clearance"]) <= CONTACT_CLEARANCE)
-            seabed = bool(np.any(traj["collision"])) and not obstacle
-        rows.append({"controller": name, "scenario_id": result.scenario.scenario_id,
-                     **scenario_factors(result.scenario), "success": bool(metrics["success"]),
-                     "final_error": float(metrics["final_error"]), "obstacle_collision": obstacle,
-                     "seabed_contact": seabed, "min_clearance": float(metrics["min_clearance"]),
-                     "cpu_s": cpu})
-    return rows
+    return [{"method": name, "scenario_id": result.scenario.scenario_id, **scenario_factors(result.scenario),
+             **{key: result.metrics[key] for key in ("success", "final_error", "collision", "seabed_contact",
+                                                     "min_clearance")}, "cpu_s": cpu}
+            for result in results]
 
 
 def _unit(args):
     return run_unit(*args)
 
 
-def summarize(rows: list[dict]) -> dict:
-    """Per controller: success fractions overall, by regime, layout and Jerlov; mean final error;
-    obstacle-collision and seabed-contact rates."""
-    by = defaultdict(list)
-    for row in rows:
-        by[row["controller"]].append(row)
-    out = {}
-    for name, items in by.items():
-        def rate(key, subset):
-            return float(np.mean([r[key] for r in subset])) if subset else float("nan")
-
-        def count(subset):
-            return f"{sum(r['success'] for r in subset)}/{len(subset)}"
-
-        groups = {"all": items}
-        for factor in ("regime", "layout", "jerlov"):
-            for level in sorted({r[factor] for r in items}):
-                groups[f"{factor}={level}"] = [r for r in items if r[factor] == level]
-        out[name] = {key: {"success": rate("success", g), "count": count(g),
-                           "final_error": rate("final_error", g),
-                           "collision": rate("obstacle_collision", g), "seabed": rate("seabed_contact", g)}
-                     for key, g in groups.items()}
-        out[name]["cpu_s_per_episode"] = rate("cpu_s", items)
-    return out
-
-
-def criteria(summary: dict) -> list[tuple[str, str, bool | None]]:
-    """(id, measured, PASS/FAIL or None when a controller or regime was not run)."""
-    def get(name, key):
-        return summary.get(name, {}).get(key, {}).get("success")
-
-    checks = []
-    blind = get("blind", "all")
-    checks.append(("C-blind: blind <= 35 %", f"{blind:.1%}" if blind is not None else "-",
-                   None if blind is None else blind <= BLIND_MAX))
-    react = get("reactive", "all")
-    checks.append(("C-react-all: reactive <= 60 %", f"{react:.1%}" if react is not None else "-",
-                   None if react is None else react <= REACTIVE_MAX))
-    nom, shi = get("reactive", "regime=nominal"), get("reactive", "regime=shifted")
-    ok = None if nom is None or shi is None else shi <= REACTIVE_SHIFT_RATIO * nom
-    checks.append(("C-react-shift: reactive shifted <= 0.6 x nominal",
-                   f"{shi:.1%} vs 0.6 x {nom:.1%}" if ok is not None else "-", ok))
-    onom, oshi = get("oracle", "regime=nominal"), get("oracle", "regime=shifted")
-    checks.append(("C-oracle-nom: oracle nominal >= 95 %", f"{onom:.1%}" if onom is not None else "-",
-                   None if onom is None else onom >= ORACLE_NOMINAL_MIN))
-    checks.append(("C-oracle-shift: oracle shifted >= 70 %", f"{oshi:.1%}" if oshi is not None else "-",
-                   None if oshi is None else oshi >= ORACLE_SHIFTED_MIN))
-    return checks
-
-
-def print_report(summary: dict, wall: float) -> None:
+def print_report(summary: dict, rows: list[dict], wall: float) -> None:
     keys = ["all", "regime=nominal", "regime=shifted"] + sorted(
         {k for s in summary.values() for k in s if k.startswith(("layout=", "jerlov="))})
     print(f"\n{'controller':<10} {'group':<24} {'success':>9} {'final err m':>11} {'collision':>9} {'seabed':>7}")
-    for name in [c for c in CONTROLLERS if c in summary]:
+    for name, groups in summary.items():
         for key in keys:
-            cell = summary[name].get(key)
+            cell = groups.get(key)
             if cell is None:
                 continue
-            print(f"{name:<10} {key:<24} {cell['count']:>9} {cell['final_error']:>11.2f} "
+            print(f"{name:<10} {key:<24} {cell['successes']:>4}/{cell['episodes']:<4} {cell['final_error']:>11.2f} "
                   f"{cell['collision']:>9.0%} {cell['seabed']:>7.0%}")
-        print(f"{name:<10} {'CPU s / episode':<24} {summary[name]['cpu_s_per_episode']:>9.1f}")
-    print("\ncriterion                                          measured                  verdict")
-    for label, measured, ok in criteria(summary):
-        verdict = "n/a" if ok is None else ("PASS" if ok else "FAIL")
-        print(f"{label:<50} {measured:<25} {verdict}")
+        print(f"{name:<10} {'CPU s / episode':<24} {groups['cpu_s_per_episode']:>9.1f}")
+    print(f"\n{'criterion':<16} {'rule':<60} {'measured':<40} verdict")
+    for check in evaluate_criteria(rows):
+        print(f"{check.id:<16} {check.rule:<60} {check.measured:<40} {check.verdict}")
     print(f"\nwall time {wall:.0f} s")
 
 
@@ -226,11 +159,11 @@ def main(argv: list[str] | None = None) -> int:
         with mp.get_context("spawn").Pool(args.workers) as pool:
             for chunk_rows in pool.imap_unordered(_unit, units):
                 rows += chunk_rows
-                print(f"  {chunk_rows[0]['controller']}: {len(chunk_rows)} episodes done "
+                print(f"  {chunk_rows[0]['method']}: {len(chunk_rows)} episodes done "
                       f"({time.perf_counter() - start:.0f} s)", flush=True)
     wall = time.perf_counter() - start
     summary = summarize(rows)
-    print_report(summary, wall)
+    print_report(summary, rows, wall)
     children = resource.getrusage(resource.RUSAGE_CHILDREN)
     print(f"CPU (workers, user + sys) {children.ru_utime + children.ru_stime:.0f} s; load {os.getloadavg()}")
     if args.json:
