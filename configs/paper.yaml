@@ -31,6 +31,13 @@ closed_loop:
   seedwise:
     controllers: [aquajepa_base, aquajepa_c, aquajepa_s, state_only, supervised_nodrop, recurrent_nodrop]
     seeds: [11, 22, 33]
+  # The benchmark's calibration study (docs/benchmark-calibration.md): the diagnostic controllers
+  # blind, reactive and oracle on the same scenarios, no checkpoints, no seeds; its own report
+  # section ("Benchmark calibration", with the pre-registered criteria), never the paper's tables.
+  # Cost: 360 episodes: about 10 CPU-min on one core, most of it the oracle.
+  calibration:
+    enabled: true
+    controllers: [blind, reactive, oracle]
   replicates: 5
   duration: 55.0
   layouts: [open_arc, east_corridor, north_slalom]

@@ -23,6 +23,13 @@ closed_loop:
   seedwise:
     controllers: [aquajepa_base, aquajepa_c, aquajepa_s, state_only, supervised_nodrop, recurrent_nodrop]
     seeds: [11, 22]
+  # The benchmark's calibration study (docs/benchmark-calibration.md): the diagnostic controllers
+  # blind, reactive and oracle on the same scenarios, no checkpoints, no seeds; its own report
+  # section ("Benchmark calibration", with the pre-registered criteria), never the paper's tables.
+  # Cost: 24 scenarios x 55 s: about 2 CPU-min, most of it the oracle.
+  calibration:
+    enabled: true
+    controllers: [blind, reactive, oracle]
   replicates: 1
   duration: 55.0
   layouts: [open_arc, east_corridor, north_slalom]

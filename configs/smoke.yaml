@@ -1,7 +1,7 @@
 # smoke: the whole pipeline in about a minute on 2 CPU cores (tests and CI).
 # Tiny images, six 6-s episodes (4/1/1 split), one epoch, three methods x one seed,
-# two-controller seed-wise and three-controller ensemble studies on
-# four 8-s scenarios (one layout, two visibilities, both dynamics regimes).
+# two-controller seed-wise and three-controller ensemble studies and the blind and oracle
+# diagnostic controllers on four 8-s scenarios (one layout, two visibilities, both dynamics regimes).
 name: smoke
 description: whole pipeline in about a minute, for tests and CI
 data:
@@ -23,6 +23,12 @@ closed_loop:
   seedwise:
     controllers: [aquajepa_base, supervised_nodrop]
     seeds: [11]
+  # The benchmark's calibration study (diagnostic controllers, no training; report section
+  # "Benchmark calibration"): the two diagnostic controllers only, the reactive law already runs
+  # in the ensemble study; the oracle on these four 8-s scenarios costs a few CPU seconds.
+  calibration:
+    enabled: true
+    controllers: [blind, oracle]
   replicates: 1
   duration: 8.0
   layouts: [open_arc]

@@ -14,7 +14,7 @@ from typer.testing import CliRunner
 from aquajepa.benchmark.plots import plot_scenario, record_episode_video
 from aquajepa.benchmark.runner import run_study
 from aquajepa.benchmark.shards import RECORD_COLUMNS, load_trajectory
-from aquajepa.benchmark.studies import STUDIES, study_size
+from aquajepa.benchmark.studies import NON_LEARNED, STUDIES, study_size
 from aquajepa.cli import app
 from aquajepa.models.registry import get
 from aquajepa.models.world_model import WorldModel
@@ -38,7 +38,7 @@ def save_untrained(root, method, seed, drop_prefix=None):
 @pytest.fixture(scope="module")
 def models_dir(tmp_path_factory):
     root = tmp_path_factory.mktemp("models")
-    for method in {m for study in STUDIES.values() for m in study if m != "reactive"}:
+    for method in {m for study in STUDIES.values() for m in study if m not in NON_LEARNED}:
         for seed in SEEDS:
             save_untrained(root, method, seed)
     return root
@@ -161,7 +161,7 @@ def test_results_of_other_checkpoints_are_not_mixed(models_dir, short_scenarios,
 
 
 def test_study_sizes():
-    assert study_size("ensemble") == 720 and study_size("seedwise") == 2160
+    assert study_size("ensemble") == 720 and study_size("seedwise") == 2160 and study_size("calibration") == 360
 
 
 def test_killed_run_restarts_where_it_stopped(models_dir, short_scenarios, tmp_path, monkeypatch):

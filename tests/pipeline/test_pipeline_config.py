@@ -34,6 +34,7 @@ def test_paper_preset_is_the_papers_scale():
     assert cells == 24 and cl.replicates == 5 and cl.duration == 55.0
     assert len(cl.ensemble.controllers) * cells * cl.replicates == 720
     assert len(cl.seedwise.controllers) * len(cl.seedwise.seeds) * cells * cl.replicates == 2160
+    assert cl.calibration.enabled and len(cl.calibration.controllers) * cells * cl.replicates == 360
 
 
 def test_every_preset_builds_a_graph_and_smoke_is_small():
@@ -44,6 +45,9 @@ def test_every_preset_builds_a_graph_and_smoke_is_small():
     quick = load_preset("quick")
     assert quick.data.image_size == [48, 64] and quick.closed_loop.replicates == 1
     assert "reactive" in quick.closed_loop.ensemble.controllers
+    # The calibration study: every diagnostic controller in quick, the cheap pair in smoke.
+    assert quick.closed_loop.calibration.controllers == ["blind", "reactive", "oracle"]
+    assert smoke.closed_loop.calibration.enabled and smoke.closed_loop.calibration.controllers == ["blind", "oracle"]
 
 
 def test_overrides_are_typed_and_nested():
@@ -77,6 +81,10 @@ def test_overrides_are_typed_and_nested():
     ("closed_loop.duration=0.25", "closed_loop.duration"),
     ("data.duration=0.5", "data.duration"),
     ("closed_loop.seedwise.controllers=[reactive]", "closed_loop.seedwise.controllers"),
+    ("closed_loop.calibration.controllers=[blind, state_only]", "closed_loop.calibration.controllers"),
+    ("closed_loop.calibration.controllers=[oracle, oracle]", "closed_loop.calibration.controllers"),
+    ("closed_loop.calibration.controllers=[]", "closed_loop.calibration.controllers"),
+    ("closed_loop.calibration.enabled=maybe", "closed_loop.calibration.enabled"),
 ])
 def test_bad_override_names_the_key(override, key):
     with pytest.raises(PresetError) as info:

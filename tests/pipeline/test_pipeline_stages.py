@@ -23,7 +23,7 @@ def test_graph_shape_follows_the_preset():
     assert jobs["closed_loop/ensemble/reactive/shard0of2"].deps == {}
     merged = jobs["closed_loop/seedwise"]
     assert len(merged.deps) == 2 * 2 * 2 and merged.views == {"closed_loop/seedwise.parquet": "seedwise.parquet"}
-    assert set(jobs["report"].deps) == {"prediction", "ensemble", "seedwise"}
+    assert set(jobs["report"].deps) == {"prediction", "ensemble", "seedwise", "calibration"}
     assert jobs["report"].params["bootstrap_draws"] == preset.report.bootstrap_draws
     # Training starts before everything that waits for it; the data before all.
     order = graph.launch_order()
@@ -34,7 +34,28 @@ def test_disabled_parts_leave_the_graph():
     graph = JobGraph(build_jobs(load_preset("smoke", ["prediction.enabled=false",
                                                       "closed_loop.seedwise.enabled=false"])))
     assert not any(n.startswith(("prediction", "closed_loop/seedwise")) for n in graph.jobs)
-    assert set(graph.jobs["report"].deps) == {"ensemble"}
+    assert set(graph.jobs["report"].deps) == {"ensemble", "calibration"}
+    graph = JobGraph(build_jobs(load_preset("smoke", ["closed_loop.calibration.enabled=false"])))
+    assert not any(n.startswith("closed_loop/calibration") for n in graph.jobs)
+    assert "calibration" not in graph.jobs["report"].deps
+
+
+def test_the_calibration_study_is_a_study_of_its_own_without_training():
+    preset = load_preset("smoke", ["closed_loop.calibration.controllers=[blind, reactive, oracle]",
+                                   "closed_loop.scenario_shards=2"])
+    jobs = JobGraph(build_jobs(preset)).jobs
+    names = sorted(n for n in jobs if n.startswith("closed_loop/calibration/"))
+    assert names == [f"closed_loop/calibration/{c}/shard{i}of2" for c in ("blind", "oracle", "reactive")
+                     for i in range(2)]
+    oracle = jobs["closed_loop/calibration/oracle/shard1of2"]
+    assert oracle.deps == {} and oracle.params["study"] == "calibration" and oracle.params["seeds"] == []
+    assert oracle.params["layouts"] == preset.closed_loop.layouts and oracle.priority == 1
+    merged = jobs["closed_loop/calibration"]
+    assert len(merged.deps) == 6 and merged.views == {"closed_loop/calibration.parquet": "calibration.parquet"}
+    assert merged.func.endswith(":merge_tables")  # no trajectory overviews: not the paper's pictures
+    assert jobs["report"].deps["calibration"] == "closed_loop/calibration"
+    # The ensemble study's reactive controller is unchanged by the calibration study's.
+    assert jobs["closed_loop/ensemble/reactive/shard0of2"].params["study"] == "ensemble"
 
 
 def test_scenario_shards_change_the_tasks_not_the_results(tmp_path):

@@ -18,9 +18,12 @@ def register(app: typer.Typer) -> None:
 
     @app.command("benchmark")
     def benchmark(
-        models: Annotated[Path, typer.Option("--models", help="directory with <method>/seed<S>/ checkpoints")],
-        study: Annotated[str, typer.Option("--study", help="ensemble (720 runs) or seedwise (2,160 runs)")],
+        study: Annotated[str, typer.Option(
+            "--study", help="ensemble (720 runs), seedwise (2,160 runs) or calibration (the diagnostic "
+                            "controllers blind, reactive, oracle: 360 runs, no checkpoints)")],
         out: Annotated[Path, typer.Option("--out", help="results directory (resumable)")],
+        models: Annotated[Path | None, typer.Option(
+            "--models", help="directory with <method>/seed<S>/ checkpoints (not for --study calibration)")] = None,
         replicates: Annotated[int, typer.Option("--replicates", min=1, help="replicates of the 24 cells")] = 5,
         image_size: Annotated[str | None, typer.Option(
             "--image-size", help="HxW rendered by the simulator (default: the models' size)")] = None,

@@ -6,7 +6,7 @@ import dataclasses
 from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any
 
-from aquajepa.benchmark.studies import ControllerSpec
+from aquajepa.benchmark.studies import BATCH_LIMITS, ControllerSpec
 from aquajepa.facts import REGIMES
 
 if TYPE_CHECKING:
@@ -45,15 +45,16 @@ def select_scenarios(replicates: int, layouts: Sequence[str], jerlov: Sequence[f
 def plan_batches(specs: Sequence[ControllerSpec], scenarios: Sequence[Scenario], batch_size: int | None,
                  is_done: Callable[[ControllerSpec, str], bool]) -> list[tuple[ControllerSpec, list[Scenario]]]:
     """The (controller, batch) units still to run: fixed chunks of ``batch_size`` scenarios (default
-    all), in controller order; a chunk is kept whole if any of its episodes is not done.
+    all; at most the controller's ``BATCH_LIMITS`` entry), in controller order; a chunk is kept
+    whole if any of its episodes is not done.
 
     Batches are fixed chunks and a chunk that lost any episode is rerun whole: batched (bf16)
     inference then never depends on which episodes a killed run had finished, so a resumed study
     is bit-identical to an uninterrupted one.
     """
-    size = batch_size or len(scenarios)
     plan = []
     for spec in specs:
+        size = min(batch_size or len(scenarios), BATCH_LIMITS.get(spec.method, len(scenarios)))
         chunks = [list(scenarios[i:i + size]) for i in range(0, len(scenarios), size)]
         plan += [(spec, chunk) for chunk in chunks if any(not is_done(spec, s.scenario_id) for s in chunk)]
     return plan

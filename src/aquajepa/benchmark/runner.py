@@ -44,16 +44,20 @@ def run_study(models_dir: str | Path | None, study: str, out_dir: str | Path, re
     """Run (or resume) a closed-loop study and return its episode table (pandas DataFrame).
 
     Args:
-        models_dir: directory with ``<method>/seed<S>/`` checkpoint dirs.
-        study: ``"ensemble"`` (3-seed ensembles, seed -1) or ``"seedwise"`` (one checkpoint per seed).
+        models_dir: directory with ``<method>/seed<S>/`` checkpoint dirs (None when no controller of
+            the run is learned, e.g. the calibration study).
+        study: ``"ensemble"`` (3-seed ensembles, seed -1), ``"seedwise"`` (one checkpoint per seed)
+            or ``"calibration"`` (the diagnostic controllers blind, reactive and oracle, seed -1;
+            docs/benchmark-calibration.md).
         out_dir: results directory (layout in :mod:`aquajepa.benchmark.shards`).
         replicates: replicates of the 24-cell factorial design (ignored if ``scenarios`` is given).
         image_size: (H, W) rendered by the simulator; default the models' size, or 96x128.
         scenarios: override the factorial scenarios (factorial ids required), e.g. shortened ones.
         methods: run only these controllers of the study.
         seeds: training seeds (default 11, 22, 33).
-        batch_size: environments per lockstep batch (default: all scenarios); batches are fixed chunks
-            of ``scenarios`` and the unit of recomputation on resume.
+        batch_size: environments per lockstep batch (default: all scenarios; the oracle's at most
+            ``studies.BATCH_LIMITS``); batches are fixed chunks of ``scenarios`` and the unit of
+            recomputation on resume.
         progress: show a rich progress bar.
         torch_threads: ``torch.set_num_threads`` for inference (default: leave as is; 1 per worker
             process when ``workers > 1``).

@@ -7,19 +7,24 @@ from pathlib import Path
 from typing import Any
 
 from aquajepa.benchmark.shards import ShardStore
-from aquajepa.benchmark.studies import REACTIVE, ControllerSpec
+from aquajepa.benchmark.studies import BLIND, ORACLE, REACTIVE, ControllerSpec
 from aquajepa.control.rollout import Controller, load_checked_model, run_episodes
 
 PROGRESS_EVERY = 10  # steps a worker batches into one progress message
 
 
 def build_controller(spec: ControllerSpec, models: dict[Path, Any], basis) -> Controller:
-    """The runnable controller of ``spec`` from already loaded (checked) models."""
+    """The runnable controller of ``spec`` from already loaded (checked) models. The oracle
+    carries the ``env_factory`` that builds its environments (it reads their worlds)."""
     from aquajepa.control.planner import EnsemblePredictor
     from aquajepa.control.rollout import PlannerController, ReactiveController
 
     if spec.method == REACTIVE:
         return ReactiveController(basis)
+    if spec.method in (BLIND, ORACLE):
+        from aquajepa.benchmark.diagnostics import BlindController, OracleController
+
+        return BlindController(basis) if spec.method == BLIND else OracleController(basis, execution=spec.execution)
     return PlannerController(EnsemblePredictor([models[c] for c in spec.checkpoints]), basis,
                              execution=spec.execution)
 
@@ -27,8 +32,10 @@ def build_controller(spec: ControllerSpec, models: dict[Path, Any], basis) -> Co
 def run_and_store_batch(controller: Controller, spec: ControllerSpec, batch: Sequence, sensors, store: ShardStore,
                         study: str, factors: dict[str, dict[str, Any]],
                         on_step: Callable[[], None] | None = None) -> None:
-    """Run one (controller, batch) unit and write the shards of its episodes that are not done yet."""
-    for result in run_episodes(controller, batch, sensors, on_step=on_step, skip_unused_images=True):
+    """Run one (controller, batch) unit and write the shards of its episodes that are not done yet.
+    A controller with an ``env_factory`` (the oracle) builds its own environments."""
+    for result in run_episodes(controller, batch, sensors, on_step=on_step, skip_unused_images=True,
+                               env_factory=getattr(controller, "env_factory", None)):
         sid = result.scenario.scenario_id
         if store.is_done(spec, sid):
             continue

@@ -97,11 +97,21 @@ class StudyConfig(_Section):
     seeds: Annotated[list[int], Field(min_length=1)] = list(TRAINING_SEEDS)
 
 
+class CalibrationConfig(_Section):
+    """The benchmark's calibration study (docs/benchmark-calibration.md): non-learned diagnostic
+    controllers on the same scenarios as the other studies, with no checkpoints and no training
+    seeds; its table is the report's "Benchmark calibration" section, never the paper's tables."""
+
+    enabled: bool = False
+    controllers: Annotated[list[str], Field(min_length=1)] = list(STUDIES["calibration"])
+
+
 class ClosedLoopConfig(_Section):
     """The factorial closed-loop benchmark (SPEC section 7) and how it is cut into tasks."""
 
     ensemble: StudyConfig
     seedwise: StudyConfig
+    calibration: CalibrationConfig = CalibrationConfig()
     replicates: PositiveInt = 5
     duration: Seconds = 55.0  # s per episode
     layouts: Annotated[list[str], Field(min_length=1)] = list(EVALUATION_LAYOUTS)
@@ -154,6 +164,10 @@ class Preset(_Section):
             _require_unique(f"{key}.controllers", cfg.controllers)
             _require_subset(f"{key}.seeds", cfg.seeds, self.train.seeds, "in train.seeds")
             _require_unique(f"{key}.seeds", cfg.seeds)
+        calibration = self.closed_loop.calibration.controllers
+        _require_subset("closed_loop.calibration.controllers", calibration, STUDIES["calibration"],
+                        "a controller of the calibration study")
+        _require_unique("closed_loop.calibration.controllers", calibration)
         _require_subset("closed_loop.layouts", self.closed_loop.layouts, EVALUATION_LAYOUTS, "a known layout")
         for key, seconds in (("data.duration", self.data.duration), ("closed_loop.duration", self.closed_loop.duration)):
             ticks = seconds / CONTROL_DT

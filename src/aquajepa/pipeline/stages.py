@@ -5,6 +5,7 @@ Graph (one job per box; arrows are artifact inputs)::
     collect -> train/<method>/seed<S> -> prediction/<method> -> prediction/all ---------------> report
                                       -> closed_loop/<study>/<controller>[/seed<S>][/shard<i>of<n>]
                                              -> closed_loop/<study> (merged table) -----------> report
+    closed_loop/calibration/<controller>[/shard<i>of<n>] (no training) -> closed_loop/calibration -> report
 
 Every adapter has the signature ``fn(task: TaskContext) -> dict | None`` and writes only under
 ``task.out_dir``. The functions actually used are looked up by stage name in a mapping (default
@@ -19,7 +20,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from aquajepa.benchmark.studies import REACTIVE
+from aquajepa.benchmark.studies import NON_LEARNED
 from aquajepa.facts import TRAINING_SEEDS
 from aquajepa.pipeline.config import Preset, Resources
 from aquajepa.pipeline.graph import Job, TaskContext, source_fingerprint
@@ -29,6 +30,9 @@ from aquajepa.pipeline.graph import Resources as JobResources
 STORE_DIR = "store"  # the Zarr episode store inside the collect artifact
 PREDICTION_TABLE = "metrics.parquet"
 RECORDS_TABLE = "records.parquet"  # per-episode closed-loop rows of one shard
+# The closed-loop studies a preset can enable (closed_loop.<study>), each merged into
+# closed_loop/<study>.parquet; calibration holds the diagnostic controllers (report section of its own).
+CLOSED_LOOP_STUDIES = ("ensemble", "seedwise", "calibration")
 
 STAGE_FUNCTIONS: dict[str, str] = {
     "collect": "aquajepa.pipeline.stages:collect",
@@ -117,13 +121,13 @@ def build_jobs(preset: Preset, functions: Mapping[str, str] | None = None) -> li
                                PREDICTION_TABLE, PREDICTION_TABLE, {"prediction": "."}))
         report_deps["prediction"] = "prediction/all"
 
-    for study in ("ensemble", "seedwise"):
+    for study in CLOSED_LOOP_STUDIES:
         cfg = getattr(closed, study)
         if not cfg.enabled:
             continue
         shard_names = []
         for controller in cfg.controllers:
-            if controller == REACTIVE:
+            if controller in NON_LEARNED:  # no checkpoints, no training seeds
                 groups: list[list[int]] = [[]]
             elif study == "ensemble":
                 groups = [list(cfg.seeds)]  # one three-member ensemble per controller
@@ -146,14 +150,17 @@ def build_jobs(preset: Preset, functions: Mapping[str, str] | None = None) -> li
                                 "execution": closed.execution},
                         deps={f"{controller}/seed{s}": train_job_name(controller, s) for s in seeds},
                         resources=_resources(closed.resources), resumable=True, code=code["closed_loop"],
-                        priority=1 if controller == REACTIVE else 2))  # the longest jobs after training
+                        # The learned controllers are the longest jobs after training; the
+                        # non-learned ones need no training and fill idle workers meanwhile.
+                        priority=1 if controller in NON_LEARNED else 2))
                     shard_names.append(name)
         table = f"{study}.parquet"
         views = {f"closed_loop/{table}": table}
         if study == "ensemble":  # every controller's path per scenario: the report's overview figures
             views["closed_loop/trajectories"] = TRAJECTORY_DIR
+        # The calibration study's paths are not the paper's trajectory pictures: a plain merge.
         jobs.append(_merge_job(f"closed_loop/{study}", "closed_loop", shard_names, RECORDS_TABLE, table, views,
-                               func=MERGE_CLOSED_LOOP_FUNCTION))
+                               func=MERGE_FUNCTION if study == "calibration" else MERGE_CLOSED_LOOP_FUNCTION))
         report_deps[study] = f"closed_loop/{study}"
 
     if preset.report.enabled:
@@ -319,7 +326,7 @@ def report(task: TaskContext) -> dict[str, Any]:
     shutil.copyfile(task.run_dir / "manifest.json", stage / "manifest.json")
     if "prediction" in task.inputs:
         os.symlink(task.inputs["prediction"], stage / "prediction")
-    for study in ("ensemble", "seedwise"):
+    for study in CLOSED_LOOP_STUDIES:
         if study in task.inputs:
             os.symlink(task.inputs[study] / f"{study}.parquet", stage / "closed_loop" / f"{study}.parquet")
     if "ensemble" in task.inputs and (task.inputs["ensemble"] / TRAJECTORY_DIR).is_dir():
