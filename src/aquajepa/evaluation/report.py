@@ -59,6 +59,7 @@ import pandas as pd
 from aquajepa.atomic import atomic_write_text, make_temporary_dir
 from aquajepa.benchmark.scenes import episode_label, overview_obstacle, read_scene
 from aquajepa.evaluation import figures, stats, tables
+from aquajepa.evaluation.report_calibration import calibration_section
 from aquajepa.evaluation.report_paper import (
     PAPER_CITATION,
     PAPER_FIGURES,
@@ -520,7 +521,7 @@ def _build(ctx: _Context) -> None:
     ensemble = _closed_loop_section(ctx, _load_records(ctx, ENSEMBLE_PATH, "ensemble"))
     seedwise = _seedwise_section(ctx, _load_records(ctx, SEEDWISE_PATH, "seedwise"))
     trajectories = _trajectory_section(ctx)
-    page = _page(ctx, [run, prediction, ensemble, seedwise, trajectories])
+    page = _page(ctx, [run, prediction, ensemble, seedwise, calibration_section(ctx), trajectories])
     atomic_write_text(ctx.out_dir / "index.html", page)
 
 
