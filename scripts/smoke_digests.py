@@ -11,7 +11,8 @@ so the same script measures code before and after a restructuring):
 - ``training``: every checkpoint's ``metrics.json`` (selection and per-epoch history);
 - ``prediction``: ``prediction/metrics.parquet`` rows as canonical CSV;
 - ``closed_loop/<study>``: the merged per-episode table without ``wall_time`` (a timing);
-- ``episodes``: every closed-loop episode's saved trajectory arrays (decoded ``.npz``);
+- ``episodes``: every closed-loop episode's saved trajectory arrays (decoded ``.npz``), those of
+  the calibration study apart (``episodes/calibration``);
 - ``overviews``: the report's trajectory-overview scene files.
 
 Raw Parquet and ``.npz`` bytes are not hashed: Parquet embeds the writer's version and npz zip
@@ -39,6 +40,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 SMOKE_PRESET = REPO / "configs" / "smoke.yaml"
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
+DIAGNOSTIC_STUDIES = ("calibration",)  # studies whose episodes form their own digest group
 
 
 def run_smoke(out: Path, src: Path | None = None, workers: int = 2, timeout: float = 1800) -> None:
@@ -113,12 +115,17 @@ def detail_digests(run: Path) -> dict[str, str]:
 
 
 def group_digests(items: Mapping[str, str]) -> dict[str, str]:
-    """One sha256 per group (``data``, ``weights``, ..., ``closed_loop/<study>``) over its items."""
+    """One sha256 per group (``data``, ``weights``, ..., ``closed_loop/<study>``) over its items.
+
+    The episodes of a diagnostic study (``DIAGNOSTIC_STUDIES``) are a group of their own,
+    ``episodes/<study>``, so that adding or changing one leaves the paper studies' digest alone."""
     groups: dict[str, hashlib._Hash] = {}
     counts: dict[str, int] = {}
     for name in sorted(items):
         head, _, rest = name.partition("/")
-        group = name if head == "closed_loop" else head
+        study = rest.partition("/")[0]
+        group = name if head == "closed_loop" else (
+            f"episodes/{study}" if head == "episodes" and study in DIAGNOSTIC_STUDIES else head)
         groups.setdefault(group, hashlib.sha256()).update(f"{rest}\0{items[name]}\n".encode())
         counts[group] = counts.get(group, 0) + 1
     return {f"{group} ({counts[group]})": digest.hexdigest() for group, digest in sorted(groups.items())}

@@ -32,13 +32,17 @@ import smoke_digests  # noqa: E402
 # bit (main at d15b440). A change that is meant to change numbers records new digests here
 # (`python scripts/smoke_digests.py`) and says so in its commit: re-recorded after the planner's
 # sequence execution (issue 14) and the benchmark's design and calibration (issue 13), which
-# change every closed-loop number and, through the vehicle, the data.
+# change every closed-loop number and, through the vehicle, the data. The calibration study
+# (blind and oracle in the smoke preset) added its own two digests, recorded with the faster
+# oracle; every other digest was unchanged by both.
 RECORDED_FROM = "the planner-execution and calibration changes (issues 13, 14)"
 RECORDED_DIGESTS = {
+    "closed_loop/calibration (1)": "919dcdc4ff4ca6331e8eae89c19a551c2344b1fe534a85268c07132971f84387",
     "closed_loop/ensemble (1)": "887ebed0ceb10f44eccad217fa6d92071a18858eb02b0f05099c49deab4c8f93",
     "closed_loop/seedwise (1)": "e2800cbb410b397054b4aa1737d150751ce2ba62bfee166068fe45014b7357df",
     "data (114)": "428de43e98e47c4c194427b1264807114101edb7ebbc33d186441cbab41c19f6",
     "episodes (20)": "6b4756b3138cddbfe854cb28e35232d5d472d27a28457eba31d60932fe041722",
+    "episodes/calibration (8)": "2266e2c6f4494126eac0c8675bee412355ff18ec6e1bd4f9e4ec6d6f9d091242",
     "overviews (2)": "831c0c06a495153e2bffefa7fc21af4d854ce4fbd326476f4119b81860f8c0a6",
     "prediction (1)": "1a52c5617e8ef0bf106d17fa9e58a60501e4970b556a30909fc8c523eabc2e1e",
     "training (3)": "cb504edc8eff75cebbc2685dddebbf746cb5468271bd70afc2e2acd8a0163c4a",
