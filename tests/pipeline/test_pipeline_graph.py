@@ -45,7 +45,9 @@ def test_key_is_the_hash_of_the_config_slice_and_its_inputs():
     assert "collect" not in epochs and "closed_loop/ensemble/reactive" not in epochs
     assert {n for n in base if n.startswith(("train/", "prediction/"))} <= epochs
     data = _changed(base, _keys("data.seed=1"))
-    assert data == set(base) - {"closed_loop/ensemble/reactive"}
+    # Nor do the controllers without a model: the reactive one and the calibration study's.
+    untrained = {"closed_loop/ensemble/reactive"} | {n for n in base if n.startswith("closed_loop/calibration")}
+    assert len(untrained) == 4 and data == set(base) - untrained
     # Parallelism, resources and the preset's name do not change any result, so no key.
     assert _changed(base, _keys("data.resources.cpus=2", "train.resources.cpus=2", "closed_loop.resources.gpus=1",
                                 "name=renamed")) == set()
