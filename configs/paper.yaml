@@ -34,7 +34,7 @@ closed_loop:
   # The benchmark's calibration study (docs/benchmark-calibration.md): the diagnostic controllers
   # blind, reactive and oracle on the same scenarios, no checkpoints, no seeds; its own report
   # section ("Benchmark calibration", with the pre-registered criteria), never the paper's tables.
-  # Cost: 360 episodes: about 10 CPU-min on one core, most of it the oracle.
+  # Cost: 360 episodes, about 12 CPU-min, most of it the oracle (5.4 CPU-s per 55 s episode).
   calibration:
     enabled: true
     controllers: [blind, reactive, oracle]

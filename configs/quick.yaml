@@ -26,7 +26,7 @@ closed_loop:
   # The benchmark's calibration study (docs/benchmark-calibration.md): the diagnostic controllers
   # blind, reactive and oracle on the same scenarios, no checkpoints, no seeds; its own report
   # section ("Benchmark calibration", with the pre-registered criteria), never the paper's tables.
-  # Cost: 24 scenarios x 55 s: about 2 CPU-min, most of it the oracle.
+  # Cost: 24 scenarios x 55 s, about 2.5 CPU-min, most of it the oracle (5.4 CPU-s per episode).
   calibration:
     enabled: true
     controllers: [blind, reactive, oracle]

@@ -33,7 +33,7 @@ identical decisions and trajectories. About a third is physics (up to 59 x 5 env
 substeps: the forces of all candidate worlds in one numpy pass per substep, one ``mj_step``
 each), the rest the sonar: one ray fan of 1,536 rays per distinct candidate (``mj_multiRay``,
 about 0.14 ms each, the largest single cost) and the noise and blur of the stack. Memory: one
-``MjData`` per distinct candidate and environment (about 0.4 MB resident each), so the study
+``MjData`` per distinct candidate and environment (about 45 MB resident per environment), so the study
 runner keeps the oracle's lockstep batches small (``studies.BATCH_LIMITS``). B environments
 cost B times one. See docs/planner.md.
 """

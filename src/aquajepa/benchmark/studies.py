@@ -28,7 +28,7 @@ NON_LEARNED = (REACTIVE, BLIND, ORACLE)  # controllers without checkpoints or tr
 ENSEMBLE_SEED = -1  # the seed column of ensembles and the non-learned controllers
 # Environments per lockstep batch, at most, of a controller: the oracle rolls every candidate out
 # in copies of each environment's world one environment after the other (nothing to batch) and
-# holds up to 59 copies per environment (about 0.4 MB each), so its batches stay small.
+# holds up to 59 world copies per environment (about 45 MB resident), so its batches stay small.
 BATCH_LIMITS: dict[str, int] = {ORACLE: 6}
 
 
