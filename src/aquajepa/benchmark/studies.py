@@ -82,10 +82,11 @@ def study_controllers(models_dir: str | Path | None, study: str, seeds: Sequence
     """
     keys = controller_keys(study, seeds, methods)
     learned = [method for method, _ in keys if method not in NON_LEARNED]
-    if learned and models_dir is None:
-        raise ValueError(f"the {study!r} study needs a models directory (checkpoints of {', '.join(learned)})")
-    if learned and not Path(models_dir).is_dir():
-        raise ValueError(f"models directory {models_dir} does not exist")
+    if learned:
+        if models_dir is None:
+            raise ValueError(f"the {study!r} study needs a models directory (checkpoints of {', '.join(learned)})")
+        if not Path(models_dir).is_dir():
+            raise ValueError(f"models directory {models_dir} does not exist")
     specs = []
     for method, seed in keys:
         if method in NON_LEARNED:

@@ -47,7 +47,7 @@ def calibration_table(records: pd.DataFrame) -> tables.Table:
     labels = ["Success", *(r.capitalize() for r in REGIMES), *(tables.level_label("layout", x) for x in layouts)]
     data_rows, display_rows = [], []
     for method, by_group in summary.items():
-        data = {"method": method}
+        data: dict[str, Any] = {"method": method}
         display = {"Controller": CONTROLLER_LABELS.get(method, tables.method_label(method))}
         for key, label in zip(groups, labels, strict=True):
             group = by_group.get(key)
