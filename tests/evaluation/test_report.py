@@ -88,7 +88,7 @@ def test_report_has_every_table_figure_and_the_run_metadata(report):
 def test_claims_open_the_page_and_provenance_closes_it_folded(report):
     page = report.read_text()
     sections = re.findall(r'<section id="([^"]+)"', page)
-    assert sections[0] == "claims" and sections[-1] == "run" and len(sections) == 6
+    assert sections == ["claims", "prediction", "closed-loop", "seedwise", "calibration", "trajectories", "run"]
     claims_html = page[page.index('<section id="claims">'):page.index('<section id="prediction">')]
     assert all(f"<b>C{i}</b>" in claims_html for i in range(1, 7))
     data = pd.read_csv(report.parent / "tables" / "claims.csv")

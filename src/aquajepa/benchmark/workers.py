@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from aquajepa.benchmark.shards import ShardStore
-from aquajepa.benchmark.studies import REACTIVE, ControllerSpec
+from aquajepa.benchmark.studies import BLIND, ORACLE, REACTIVE, ControllerSpec
 from aquajepa.benchmark.trace import trace_store, write_traces
 from aquajepa.control.rollout import Controller, load_checked_model, run_episodes
 
@@ -16,12 +16,17 @@ PROGRESS_EVERY = 10  # steps a worker batches into one progress message
 
 def build_controller(spec: ControllerSpec, models: dict[Path, Any], basis, trace: bool = False) -> Controller:
     """The runnable controller of ``spec`` from already loaded (checked) models; ``trace``: a
-    planner keeps per-replan records (the reactive controller has none)."""
+    learned planner keeps per-replan records (reactive, blind and oracle have none). The oracle
+    carries the ``env_factory`` that builds its environments (it reads their worlds)."""
     from aquajepa.control.planner import EnsemblePredictor
     from aquajepa.control.rollout import PlannerController, ReactiveController
 
     if spec.method == REACTIVE:
         return ReactiveController(basis)
+    if spec.method in (BLIND, ORACLE):
+        from aquajepa.benchmark.diagnostics import BlindController, OracleController
+
+        return BlindController(basis) if spec.method == BLIND else OracleController(basis, execution=spec.execution)
     return PlannerController(EnsemblePredictor([models[c] for c in spec.checkpoints]), basis,
                              execution=spec.execution, trace=trace)
 
@@ -30,11 +35,13 @@ def run_and_store_batch(controller: Controller, spec: ControllerSpec, batch: Seq
                         study: str, factors: dict[str, dict[str, Any]],
                         on_step: Callable[[], None] | None = None, traces: ShardStore | None = None) -> None:
     """Run one (controller, batch) unit and write the shards of its episodes that are not done yet.
+    A controller with an ``env_factory`` (the oracle) builds its own environments.
 
     ``traces``: where the per-replan traces go (``aquajepa.benchmark.trace``), written before
     the shards, so that with tracing a shard implies its trace; None: no tracing.
     """
-    results = run_episodes(controller, batch, sensors, on_step=on_step, skip_unused_images=True)
+    results = run_episodes(controller, batch, sensors, on_step=on_step, skip_unused_images=True,
+                           env_factory=getattr(controller, "env_factory", None))
     records = getattr(controller, "trace_records", None)
     if traces is not None and records is not None:
         write_traces(traces, spec, records, results)

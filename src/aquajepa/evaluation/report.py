@@ -63,6 +63,7 @@ import pandas as pd
 from aquajepa.atomic import atomic_write_text, make_temporary_dir
 from aquajepa.benchmark.scenes import episode_label, overview_obstacle, read_scene
 from aquajepa.evaluation import claims, figures, stats, tables
+from aquajepa.evaluation.report_calibration import calibration_section
 from aquajepa.evaluation.report_paper import (
     PAPER_CITATION,
     PAPER_FIGURES,
@@ -675,7 +676,7 @@ def _build(ctx: _Context) -> None:
     seedwise = _seedwise_section(ctx, seedwise_records)
     trajectories = _trajectory_section(ctx)
     run = _run_section(ctx, manifest)
-    page = _page(ctx, [claims_section, prediction, ensemble, seedwise, trajectories, run])
+    page = _page(ctx, [claims_section, prediction, ensemble, seedwise, calibration_section(ctx), trajectories, run])
     atomic_write_text(ctx.out_dir / "index.html", page)
 
 
