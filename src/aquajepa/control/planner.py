@@ -22,7 +22,7 @@ with ``v_m = v_base + dv_m + residual``; ``|u|_1`` over the whole K x 8 sequence
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any, Protocol, runtime_checkable
 
@@ -91,7 +91,17 @@ class EnsemblePredictor:
                  dt: torch.Tensor) -> dict[str, torch.Tensor]:
         with torch.inference_mode():
             outputs = [m.predict_candidates(inputs, candidates, dt) for m in self.models]
-        return {key: torch.stack([o[key].float() for o in outputs]) for key in ("dv", "sonar_profile")}
+        return _stack_members(outputs)
+
+    def score_latents(self, latents: torch.Tensor, candidates: torch.Tensor, dt: torch.Tensor) -> dict[str, torch.Tensor]:
+        """The same layout from already encoded observations: latents (M, B, 64), one row per member
+        (``WorldModel.score_candidates``; what the ONNX export traces)."""
+        return _stack_members([m.score_candidates(z, candidates, dt) for m, z in zip(self.models, latents, strict=True)])
+
+
+def _stack_members(outputs: Sequence[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
+    """Members' {"dv": (B, C, 3), "sonar_profile": (B, C, 32)} -> the (M, B, C, ...) float32 layout."""
+    return {key: torch.stack([o[key].float() for o in outputs]) for key in ("dv", "sonar_profile")}
 
 
 def desired_velocity(goal_body: torch.Tensor, cap: float = VELOCITY_CAP) -> torch.Tensor:
@@ -208,6 +218,17 @@ class PlanResult:
 
 
 @dataclass
+class LibraryScores:
+    """The scored library of one replan: candidates (B, C, K, 8), the members' predicted dv
+    (M, B, C, 3) m/s and sonar profiles (M, B, C, 32), and the costs (B, C)."""
+
+    candidates: torch.Tensor
+    dv: torch.Tensor
+    sonar_profile: torch.Tensor
+    costs: torch.Tensor
+
+
+@dataclass
 class RecedingHorizonPlanner:
     """The shared planner around a :class:`Predictor`, with its 2 Hz state for B environments.
 
@@ -238,6 +259,24 @@ class RecedingHorizonPlanner:
         """Forget everything: B environments at rest."""
         self.state = PlannerState.initial(batch)
 
+    def score_library(self, predict: Callable[[torch.Tensor, torch.Tensor], dict[str, torch.Tensor]],
+                      goal_body: torch.Tensor, previous_command: torch.Tensor, base_velocity: torch.Tensor,
+                      residual: torch.Tensor) -> LibraryScores:
+        """The stateless core of a replan: build the library, predict every candidate, cost it.
+
+        ``predict(candidates (B, C, K, 8), dt (B, 1) s)`` returns the :class:`Predictor` layout
+        (``dv`` (M, B, C, 3), ``sonar_profile`` (M, B, C, 32)). goal_body (B, 3) m, previous_command
+        (B, 8), base_velocity (B, 3) m/s and residual (B, 3) m/s as in :meth:`plan`. The ONNX
+        export (``control.export``) traces this very method, so the exported planner follows it.
+        """
+        candidates = build_candidates(self.basis, goal_body, previous_command, base_velocity, self.horizon)
+        prediction = predict(candidates, torch.full((goal_body.shape[0], 1), self.dt))
+        dv, profile = prediction["dv"].float(), prediction["sonar_profile"].float()
+        final_velocity = predicted_final_velocity(base_velocity, dv, residual)
+        costs = candidate_costs(final_velocity, profile, candidates, previous_command,
+                                desired_velocity(goal_body), self.weights)
+        return LibraryScores(candidates, dv, profile, costs)
+
     def plan(self, inputs: dict[str, torch.Tensor], dvl_velocity: torch.Tensor, dvl_valid: torch.Tensor,
              goal_body: torch.Tensor) -> PlanResult:
         """One replan.
@@ -263,13 +302,9 @@ class RecedingHorizonPlanner:
             residual = update_residual(residual, dvl_velocity, state.pending_model_velocity,
                                        valid & state.pending_from_valid, self.alpha, self.residual_clip)
         base = torch.where(valid[:, None], dvl_velocity, state.velocity_estimate)
-        candidates = build_candidates(self.basis, goal_body, state.previous_command, base, self.horizon)
-        dt = torch.full((goal_body.shape[0], 1), self.dt)
-        prediction = self.predictor(inputs, candidates, dt)
-        dv, profile = prediction["dv"].float(), prediction["sonar_profile"].float()
-        final_velocity = predicted_final_velocity(base, dv, residual)
-        costs = candidate_costs(final_velocity, profile, candidates, state.previous_command,
-                                desired_velocity(goal_body), self.weights)
+        scores = self.score_library(lambda candidates, dt: self.predictor(inputs, candidates, dt), goal_body,
+                                    state.previous_command, base, residual)
+        candidates, dv, costs = scores.candidates, scores.dv, scores.costs
         best, commands = select_sequence(costs, candidates, self.execution)
         rows = torch.arange(best.shape[0])
         # The chosen candidate's prediction: with execution="sequence" it is the prediction of what

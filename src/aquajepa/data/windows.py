@@ -51,9 +51,17 @@ def camera_to_model_uint8(camera: np.ndarray, image_size: tuple[int, int]):
         raise ValueError(f"camera must be uint8 (..., h, w, 3), got {cam.dtype} {cam.shape}")
     if tuple(cam.shape[1:3]) == tuple(image_size):  # numpy copy: no torch thread pool for a plain transpose
         return torch.from_numpy(np.ascontiguousarray(cam.transpose(0, 3, 1, 2)))
-    tensor = torch.from_numpy(np.ascontiguousarray(cam)).permute(0, 3, 1, 2)
-    resized = _resize(tensor.float(), image_size)
-    return resized.round_().clamp_(0, 255).to(torch.uint8)
+    return camera_tensor_to_model(torch.from_numpy(np.ascontiguousarray(cam)).permute(0, 3, 1, 2), image_size)
+
+
+def camera_tensor_to_model(camera, image_size: tuple[int, int]):
+    """uint8 tensor (B, 3, h, w) -> uint8 tensor (B, 3, H, W): resized and rounded (torch only, so
+    the ONNX export traces the same conversion into the deployed encoder)."""
+    import torch
+
+    if tuple(camera.shape[-2:]) == tuple(image_size):
+        return camera
+    return _resize(camera.float(), image_size).round().clamp(0, 255).to(torch.uint8)
 
 
 def camera_uint8_to_unit(camera: np.ndarray) -> np.ndarray:
@@ -70,8 +78,12 @@ def sonar_to_model(sonar: np.ndarray, image_size: tuple[int, int]):
     import torch
 
     son = _flatten_leading(sonar, 2, "sonar")
-    tensor = torch.from_numpy(np.ascontiguousarray(son, dtype=np.float32)).unsqueeze(1)
-    return _resize(tensor, image_size).contiguous()
+    return sonar_tensor_to_model(torch.from_numpy(np.ascontiguousarray(son, dtype=np.float32)), image_size)
+
+
+def sonar_tensor_to_model(sonar, image_size: tuple[int, int]):
+    """float32 tensor (B, beams, bins) -> (B, 1, H, W) at model size (torch only: the ONNX export traces it)."""
+    return _resize(sonar.unsqueeze(1), image_size).contiguous()
 
 
 def observation_to_tensors(obs: Mapping[str, Any], image_size: tuple[int, int] = DEFAULT_IMAGE_SIZE) -> dict:

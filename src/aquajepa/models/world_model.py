@@ -44,8 +44,12 @@ def zero_dvl(proprio: torch.Tensor, keep: torch.Tensor | None = None) -> torch.T
 
 
 def _zero_where_masked(images: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
-    """images (B, C, H, W) with the rows where keep (B,) == 0 set to zero."""
-    if bool(keep.min() >= 1.0):
+    """images (B, C, H, W) with the rows where keep (B,) == 0 set to zero.
+
+    The all-valid shortcut reads a tensor value, which a traced ONNX graph cannot; the export
+    keeps the multiplication (by 1.0 where valid: the same numbers).
+    """
+    if not torch.onnx.is_in_onnx_export() and bool(keep.min() >= 1.0):
         return images
     return images * keep[:, None, None, None].to(images.dtype)
 
@@ -79,8 +83,14 @@ def shared_candidate_columns(candidates: torch.Tensor) -> torch.Tensor:
 def candidate_action_summary(gru: nn.GRU, candidates: torch.Tensor) -> torch.Tensor:
     """Action summaries q (B, C, H) of candidates (B, C, K, A): :func:`gru_final_state` per sequence,
     computed once for a column shared by all B rows and broadcast (for 120 environments and the
-    59-candidate library, 3,153 GRU rows instead of 7,080)."""
+    59-candidate library, 3,153 GRU rows instead of 7,080).
+
+    Inside an ONNX export (whose graph cannot depend on which columns coincide) every row is
+    summarized: the same function of the same weights.
+    """
     batch, count, steps, width = candidates.shape
+    if torch.onnx.is_in_onnx_export():
+        return gru_final_state(gru, candidates.reshape(-1, steps, width)).reshape(batch, count, -1)
     shared = shared_candidate_columns(candidates)
     shared_cols = shared.nonzero().squeeze(1)
     own_cols = (~shared).nonzero().squeeze(1)
@@ -235,9 +245,17 @@ class WorldModel(nn.Module):
         """
         if candidates.ndim != 4 or candidates.shape[-1] != ACTION_DIM:
             raise ValueError(f"candidates must be (B, C, K, {ACTION_DIM}), got {tuple(candidates.shape)}")
-        batch, count, steps, _ = candidates.shape
         with self._autocast(candidates.device, amp):
             z = self.encode(inputs).z
+        return self.score_candidates(z, candidates, dt)
+
+    def score_candidates(self, z: torch.Tensor, candidates: torch.Tensor, dt: torch.Tensor) -> dict[str, torch.Tensor]:
+        """The per-candidate half of :meth:`predict_candidates`: transition and heads from latents.
+
+        z (B, 64) encoded observations (any float dtype), candidates (B, C, K, 8), dt (B, 1) s.
+        Returns {"dv": (B, C, 3), "sonar_profile": (B, C, 32)} float32 (the ONNX export traces this).
+        """
+        batch, count, steps, _ = candidates.shape
         # The B*C-row transition and heads are small matmuls where bf16's casts and bf16
         # LayerNorm/GELU cost more than they save (measured ~7x slower on CPU): float32.
         z_all = z.float()[:, None].expand(batch, count, z.shape[-1]).reshape(batch * count, -1)
