@@ -5,7 +5,7 @@
 # sudo) and as a user with sudo.
 #
 #   bash setup.sh [--dev] [--system-only]
-#     --dev          also pytest, ruff, Ray and Chromium (the report's browser test)
+#     --dev          also pytest, ruff, Ray, Chromium (the report's browser test) and the [deploy] extra (ONNX)
 #     --system-only  stop after the Debian packages (no .venv, no pip; tests/test_setup_script.py)
 #   PYTHON=python3.X  the interpreter for .venv (default python3.11, else python3)
 #   AQUAJEPA_TORCH    the torch requirement (default the CPU build torch==2.13.0)
@@ -14,7 +14,7 @@ cd "$(dirname "$0")"
 extras="" system_only=0
 for arg in "$@"; do
   case "$arg" in
-    --dev) extras="[dev]" ;;
+    --dev) extras="[dev,deploy]" ;;
     --system-only) system_only=1 ;;
     *) echo "setup.sh: unknown option '$arg' (expected --dev, --system-only)" >&2; exit 2 ;;
   esac

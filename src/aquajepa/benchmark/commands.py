@@ -34,6 +34,9 @@ def register(app: typer.Typer) -> None:
         execution: Annotated[str, typer.Option(
             "--execution", help="sequence: the chosen candidate's 5 commands run between replans; first: its "
                                 "first command held (the paper's text); docs/planner.md")] = "sequence",
+        controller_backend: Annotated[str, typer.Option(
+            "--controller-backend", help="torch: the planner in PyTorch; onnx: exported to OUT/onnx/ and run "
+                                         "on onnxruntime (aquajepa.deploy, docs/deploy.md)")] = "torch",
         progress: Annotated[bool, typer.Option("--progress/--no-progress")] = True,
     ) -> None:
         """Run the paired closed-loop benchmark: every controller of a study on every scenario."""
@@ -47,7 +50,7 @@ def register(app: typer.Typer) -> None:
             seed_list = parse_seeds(seeds)
             table = run_study(models, study, out, replicates=replicates, image_size=size, seeds=seed_list,
                               batch_size=batch_size, progress=progress, torch_threads=threads,
-                              workers=workers, execution=execution)
+                              workers=workers, execution=execution, controller_backend=controller_backend)
         except ValueError as error:
             typer.echo(f"error: {error}", err=True)
             raise typer.Exit(2) from None

@@ -18,13 +18,15 @@ from typing import Any
 from aquajepa.atomic import atomic_write, atomic_write_json
 from aquajepa.benchmark.plan import plan_batches, scenario_factors
 from aquajepa.benchmark.shards import ShardStore, controller_fingerprint
-from aquajepa.benchmark.studies import ControllerSpec, controller_keys, study_controllers
+from aquajepa.benchmark.studies import REACTIVE, ControllerSpec, controller_keys, study_controllers
 from aquajepa.benchmark.workers import build_controller, run_and_store_batch, run_plan_in_workers
 from aquajepa.control.rollout import load_checked_model
 from aquajepa.facts import CONTROL_DT, TRAINING_SEEDS
 from aquajepa.progress import count_bar
 
 DEFAULT_IMAGE_SIZE = (96, 128)  # (H, W) rendered when the models do not say (e.g. reactive only)
+CONTROLLER_BACKENDS = ("torch", "onnx")
+ONNX_DIR = "onnx"  # out_dir/onnx/<method>/seed<S>: the onnx backend's exports
 
 
 def _check_manifest(out_dir: Path, manifest: dict[str, Any]) -> None:
@@ -36,11 +38,35 @@ def _check_manifest(out_dir: Path, manifest: dict[str, Any]) -> None:
                              "Use another --out directory.")
 
 
+def export_for_study(spec: ControllerSpec, out_dir: Path, sensors) -> ControllerSpec:
+    """``spec`` running on its ONNX export in ``out_dir/onnx/<method>/seed<S>`` (exported now unless an
+    export of the same checkpoint files, sensor sizes and execution is already there)."""
+    from aquajepa.control.export import CHECKPOINT_FILES, export_planner
+    from aquajepa.deploy.manifest import DeployError, read_manifest, sha256_file
+
+    if spec.method == REACTIVE:
+        return spec
+    folder = out_dir / ONNX_DIR / spec.method / f"seed{spec.seed}"
+    camera, sonar = (sensors.image_height, sensors.image_width), (sensors.sonar_beams, sensors.sonar_bins)
+    try:
+        manifest = read_manifest(folder)
+        current = [{n: sha256_file(c / n) for n in CHECKPOINT_FILES} for c in spec.checkpoints]
+        reusable = ([m["checkpoint_sha256"] for m in manifest["members"]] == current
+                    and manifest["camera_size"] == camera and manifest["sonar_size"] == sonar
+                    and manifest["execution"] == spec.execution)
+    except DeployError:
+        reusable = False
+    if not reusable:
+        export_planner(spec.checkpoints, folder, method=spec.method, camera_size=camera, sonar_size=sonar,
+                       execution=spec.execution)
+    return replace(spec, onnx_dir=folder)
+
+
 def run_study(models_dir: str | Path | None, study: str, out_dir: str | Path, replicates: int = 5,
               image_size: tuple[int, int] | None = None, scenarios: Sequence | None = None,
               methods: Sequence[str] | None = None, seeds: Sequence[int] = TRAINING_SEEDS,
               batch_size: int | None = None, progress: bool = True, torch_threads: int | None = None,
-              workers: int = 1, execution: str = "sequence"):
+              workers: int = 1, execution: str = "sequence", controller_backend: str = "torch"):
     """Run (or resume) a closed-loop study and return its episode table (pandas DataFrame).
 
     Args:
@@ -64,6 +90,10 @@ def run_study(models_dir: str | Path | None, study: str, out_dir: str | Path, re
             ``"sequence"`` (its K commands, the default) or ``"first"`` (the paper's text: its first
             command held); docs/planner.md "What runs between replans". Part of ``study.json``,
             so a resume never mixes the two.
+        controller_backend: ``"torch"`` (the planner in PyTorch, the default) or ``"onnx"``: each
+            learned controller is exported (``control.export``) to ``out_dir/onnx/<method>/seed<S>``
+            (reused while its checkpoints, sensor sizes and execution are unchanged) and runs on
+            ``aquajepa.deploy.OnnxPlanner``; recorded in ``study.json`` (docs/deploy.md).
 
     Bad input (unknown study or method, missing models dir/checkpoints, a checkpoint that cannot
     drive the planner, a conflicting ``out_dir``) raises ValueError before anything is written.
@@ -76,6 +106,13 @@ def run_study(models_dir: str | Path | None, study: str, out_dir: str | Path, re
 
     if execution not in EXECUTIONS:
         raise ValueError(f"execution must be one of {', '.join(EXECUTIONS)}, got {execution!r}")
+    if controller_backend not in CONTROLLER_BACKENDS:
+        raise ValueError(f"controller backend must be one of {', '.join(CONTROLLER_BACKENDS)}, "
+                         f"got {controller_backend!r}")
+    if controller_backend == "onnx":
+        from aquajepa.control.export import check_deploy_packages
+
+        check_deploy_packages()
     specs = [replace(spec, execution=execution) for spec in study_controllers(models_dir, study, seeds, methods)]
     if batch_size is not None and batch_size < 1:
         raise ValueError(f"batch_size must be >= 1, got {batch_size}")
@@ -97,6 +134,8 @@ def run_study(models_dir: str | Path | None, study: str, out_dir: str | Path, re
     image_size = (int(image_size[0]), int(image_size[1]))
     out_dir = Path(out_dir)
     manifest = {"study": study, "image_size": list(image_size), "scenario_ids": ids, "execution": execution}
+    if controller_backend != "torch":  # absent for torch: studies written before the option resume as they were
+        manifest["controller_backend"] = controller_backend
     _check_manifest(out_dir, manifest)
     store = ShardStore(out_dir)
     fingerprints = {spec: controller_fingerprint(spec) for spec in specs}
@@ -105,6 +144,8 @@ def run_study(models_dir: str | Path | None, study: str, out_dir: str | Path, re
     sensors = SensorConfig(image_height=image_size[0], image_width=image_size[1])
     basis = PrimitiveBasis.from_allocation()
     out_dir.mkdir(parents=True, exist_ok=True)
+    if controller_backend == "onnx":
+        specs = [export_for_study(spec, out_dir, sensors) for spec in specs]
     atomic_write_json(out_dir / "study.json", manifest, indent=1)
     for spec, fingerprint in fingerprints.items():
         store.write_controller(spec, fingerprint)

@@ -24,13 +24,16 @@ ENSEMBLE_SEED = -1  # the seed column of ensembles and the reactive controller
 
 @dataclass(frozen=True)
 class ControllerSpec:
-    """One closed-loop controller of a study: a method with its checkpoints (none for reactive) and
-    how its planner runs a chosen candidate (``execution``, see ``control.planner.select_sequence``)."""
+    """One closed-loop controller of a study: a method with its checkpoints (none for reactive),
+    how its planner runs a chosen candidate (``execution``, see ``control.planner.select_sequence``)
+    and, for the ``onnx`` controller backend, the export folder its planner runs from (``onnx_dir``;
+    None = the torch planner)."""
 
     method: str
     seed: int
     checkpoints: tuple[Path, ...] = ()
     execution: str = "sequence"
+    onnx_dir: Path | None = None
 
     @property
     def label(self) -> str:

@@ -6,6 +6,8 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from aquajepa.benchmark.shards import ShardStore
 from aquajepa.benchmark.studies import REACTIVE, ControllerSpec
 from aquajepa.control.rollout import Controller, load_checked_model, run_episodes
@@ -13,13 +15,41 @@ from aquajepa.control.rollout import Controller, load_checked_model, run_episode
 PROGRESS_EVERY = 10  # steps a worker batches into one progress message
 
 
+class OnnxController:
+    """The exported planner (``aquajepa.deploy.OnnxPlanner``) as a closed-loop controller: the
+    ``--controller-backend onnx`` twin of ``PlannerController``."""
+
+    def __init__(self, planner: Any) -> None:
+        self.planner = planner
+
+    @property
+    def needs_images(self) -> bool:
+        return bool(self.planner.needs_images)
+
+    def reset(self, batch: int) -> None:
+        self.planner.reset(batch)
+
+    def act(self, obs: dict[str, np.ndarray], goal_body: np.ndarray, dvl_valid: np.ndarray
+            ) -> tuple[np.ndarray, np.ndarray]:
+        plan = self.planner.plan(obs.get("camera"), obs.get("sonar"), obs["proprio"], goal_body, dvl_valid,
+                                 mask=obs["mask"])
+        return plan.commands.astype(np.float64), plan.best_index
+
+
 def build_controller(spec: ControllerSpec, models: dict[Path, Any], basis) -> Controller:
-    """The runnable controller of ``spec`` from already loaded (checked) models."""
+    """The runnable controller of ``spec`` from already loaded (checked) models, or from its
+    export folder for the onnx backend (onnxruntime with as many threads as torch has)."""
     from aquajepa.control.planner import EnsemblePredictor
     from aquajepa.control.rollout import PlannerController, ReactiveController
 
     if spec.method == REACTIVE:
         return ReactiveController(basis)
+    if spec.onnx_dir is not None:
+        import torch
+
+        from aquajepa.deploy.planner import OnnxPlanner
+
+        return OnnxController(OnnxPlanner(spec.onnx_dir, threads=torch.get_num_threads()))
     return PlannerController(EnsemblePredictor([models[c] for c in spec.checkpoints]), basis,
                              execution=spec.execution)
 

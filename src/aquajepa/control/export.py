@@ -168,6 +168,18 @@ def _publish(built: Path, out: Path) -> None:
         built.rename(out)
 
 
+DEPLOY_PACKAGES = ("onnx", "onnxruntime", "onnxscript")  # torch.onnx's exporter needs onnxscript
+
+
+def check_deploy_packages() -> None:
+    """DeployError naming the missing packages of the ``[deploy]`` extra, if any."""
+    import importlib.util
+
+    missing = [name for name in DEPLOY_PACKAGES if importlib.util.find_spec(name) is None]
+    if missing:
+        raise DeployError(f"the ONNX export needs {', '.join(missing)}: pip install 'aquajepa[deploy]'")
+
+
 def check_out_dir(out: Path) -> None:
     """DeployError unless ``out`` is absent, an empty folder or an earlier export (which is replaced)."""
     if out.exists() and (not out.is_dir() or (any(out.iterdir()) and not (out / MANIFEST_FILE).is_file())):
@@ -187,6 +199,7 @@ def export_planner(checkpoints: Sequence[str | Path], out: str | Path, method: s
     from aquajepa.train.checkpoint import read_config
 
     out = Path(out)
+    check_deploy_packages()
     check_out_dir(out)
     paths = [Path(c) for c in checkpoints]
     if not paths:

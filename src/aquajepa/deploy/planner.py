@@ -132,6 +132,7 @@ class OnnxPlanner:
         self.state: PlannerState | None = None
         self._pending: np.ndarray | None = None  # act(): the commands still to run, (K, 8)
         self._step = 0
+        self.replanned = False  # whether the last act() call replanned
 
     # ---------------------------------------------------------------------------------- state
     def reset(self, batch: int = 1) -> None:
@@ -242,7 +243,8 @@ class OnnxPlanner:
         feeds = self._inputs(camera, sonar, proprio, goal_body, dvl_valid, mask, batched=False)
         if self.state is None or self.state.residual.shape[0] != 1:
             self.reset(1)
-        if self._step % self.replan_every == 0 or self._pending is None:
+        self.replanned = self._step % self.replan_every == 0 or self._pending is None
+        if self.replanned:
             self._pending = self._plan(feeds).commands[0]
         command = self._pending[self._step % self.replan_every]
         self._step += 1
