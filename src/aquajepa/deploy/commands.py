@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Annotated
 
@@ -10,11 +11,13 @@ import typer
 from aquajepa.cli_errors import fail
 
 
-def _parse_point(text: str) -> tuple[float, float, float]:
+def _parse_point(text: str, option: str) -> tuple[float, float, float]:
     try:
         x, y, z = (float(v) for v in text.split(","))
     except ValueError:
-        raise typer.BadParameter(f"{text!r} must be three comma-separated numbers, e.g. 10,0,-2") from None
+        fail(f"{option} {text!r}: must be three comma-separated numbers (X,Y,Z in m)")
+    if not all(math.isfinite(v) for v in (x, y, z)):
+        fail(f"{option} {text!r}: must be finite")
     return x, y, z
 
 
@@ -38,7 +41,7 @@ def register(app: typer.Typer) -> None:
         from aquajepa.deploy.bag_loop import bag_commands, format_step
         from aquajepa.deploy.planner import OnnxPlanner
 
-        point = _parse_point(goal)
+        point = _parse_point(goal, "--goal")
         try:
             planner = OnnxPlanner(planner_dir, threads=threads)
             for step in bag_commands(planner, bag, point, topics=topics, max_steps=steps):
