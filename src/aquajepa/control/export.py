@@ -215,9 +215,9 @@ def export_planner(checkpoints: Sequence[str | Path], out: str | Path, method: s
         raise DeployError(f"checkpoints {[str(p) for p in paths]} repeat a training seed ({seeds})")
     ensemble = EnsemblePredictor(models)
     planner = RecedingHorizonPlanner(ensemble, PrimitiveBasis.from_allocation(), execution=execution)
-    image_size = tuple(int(v) for v in models[0].image_size)
-    camera_size = tuple(int(v) for v in (camera_size or image_size))
-    sonar_size = tuple(int(v) for v in sonar_size)
+    image_size = (int(models[0].image_size[0]), int(models[0].image_size[1]))
+    camera = (int(camera_size[0]), int(camera_size[1])) if camera_size else image_size
+    sonar = (int(sonar_size[0]), int(sonar_size[1]))
     generator = torch.Generator().manual_seed(0)
     batch = torch.export.Dim("batch", min=1, max=4096)
 
@@ -225,7 +225,7 @@ def export_planner(checkpoints: Sequence[str | Path], out: str | Path, method: s
     build = make_temporary_dir(out.parent, f".{out.name}.export-")
     try:
         members = []
-        probe = _probe_inputs(3, camera_size, sonar_size, generator)  # B = 3: not specialized to 1
+        probe = _probe_inputs(3, camera, sonar, generator)  # B = 3: not specialized to 1
         latents = []
         for path, model in zip(paths, models, strict=True):
             graph, file = EncoderGraph(model), build / encoder_file(model.seed)
@@ -254,8 +254,8 @@ def export_planner(checkpoints: Sequence[str | Path], out: str | Path, method: s
         manifest = {
             "format": FORMAT, "format_version": FORMAT_VERSION, "aquajepa_version": __version__,
             "torch_version": torch.__version__, "opset": OPSET,
-            "method": method, "seeds": seeds, "image_size": list(image_size), "camera_size": list(camera_size),
-            "sonar_size": list(sonar_size), "horizon": planner.horizon, "replan_every": REPLAN_EVERY,
+            "method": method, "seeds": seeds, "image_size": list(image_size), "camera_size": list(camera),
+            "sonar_size": list(sonar), "horizon": planner.horizon, "replan_every": REPLAN_EVERY,
             "control_dt": CONTROL_DT, "planning_dt": planner.dt, "num_candidates": num_candidates,
             "needs_images": ensemble.needs_images, "execution": planner.execution,
             "cost_weights": asdict(planner.weights),

@@ -36,8 +36,8 @@ def goal_in_body(goal_world: np.ndarray, position: np.ndarray, quaternion_wxyz: 
     """World (ENU) goal -> body (FLU) displacement (3,) m from position (3,) and attitude (4,) body -> world."""
     from aquajepa.sim.frames import quaternion_to_matrix
 
-    rotation = quaternion_to_matrix(np.asarray(quaternion_wxyz, np.float64)[None])[0]
-    return rotation.T @ (np.asarray(goal_world, np.float64) - np.asarray(position, np.float64))
+    rotation = np.asarray(quaternion_to_matrix(np.asarray(quaternion_wxyz, np.float64)[None])[0], np.float64)
+    return np.asarray(rotation.T @ (np.asarray(goal_world, np.float64) - np.asarray(position, np.float64)))
 
 
 def bag_commands(planner: OnnxPlanner, bag: str | os.PathLike[str], goal_world: Sequence[float],

@@ -243,9 +243,10 @@ class OnnxPlanner:
         feeds = self._inputs(camera, sonar, proprio, goal_body, dvl_valid, mask, batched=False)
         if self.state is None or self.state.residual.shape[0] != 1:
             self.reset(1)
-        self.replanned = self._step % self.replan_every == 0 or self._pending is None
-        if self.replanned:
-            self._pending = self._plan(feeds).commands[0]
-        command = self._pending[self._step % self.replan_every]
+        pending = self._pending
+        self.replanned = self._step % self.replan_every == 0 or pending is None
+        if self.replanned or pending is None:
+            pending = self._pending = self._plan(feeds).commands[0]
+        command = pending[self._step % self.replan_every]
         self._step += 1
         return np.asarray(command, dtype=np.float64)
