@@ -1,0 +1,204 @@
+"""Deployed planner latency: one decision of the torch planner against the exported one, one core.
+
+One decision = one replan of one vehicle (B = 1): the 3-member ensemble encodes its observation
+(camera and sonar 96 x 128 unless ``--image-size``) and scores the whole candidate library, and
+the planner picks the argmin. torch runs it as the closed loop does (``observation_to_tensors``
++ ``RecedingHorizonPlanner.plan``: bf16 autocast encoders, the fused GroupNorm+GELU kernel when
+built, ``torch.set_num_threads(1)``); onnxruntime runs the export (``aquajepa.deploy.OnnxPlanner.plan``,
+float32, ``intra_op_num_threads=1``) at each graph optimization level asked for. Untrained
+registry models (weights do not change the cost), exported once to a temporary folder.
+
+Each backend runs in its own subprocess, so its peak resident memory (VmHWM) is its own:
+reported after the imports and after the runs. Prints medians (ms) and the torch / onnxruntime
+ratio; ``--json`` writes them.
+
+    PYTHONPATH=src .venv/bin/python benchmarks/deploy_latency.py [--repeats 50] [--image-size 96x128] \\
+        [--levels all,extended,basic,disable] [--json out.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+METHOD = "aquajepa_base"
+SEEDS = (11, 22, 33)
+WARMUP = 5
+
+
+def peak_rss_mib() -> float:
+    """This process's peak resident memory (MiB): VmHWM, which (unlike ``ru_maxrss``) starts afresh at
+    exec, so a child does not report the parent's torch; ``ru_maxrss`` where /proc is absent."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024.0  # kB
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: KiB
+
+
+def median_ms(fn, repeats: int) -> tuple[float, float]:
+    """Median and interquartile range (ms) of ``repeats`` timed calls after WARMUP untimed ones."""
+    for _ in range(WARMUP):
+        fn()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(1e3 * (time.perf_counter() - start))
+    q = statistics.quantiles(times, n=4)
+    return statistics.median(times), q[2] - q[0]
+
+
+def observation(image_size: tuple[int, int]) -> dict:
+    import numpy as np
+
+    rng = np.random.default_rng(0)
+    proprio = rng.normal(size=(1, 15)).astype(np.float32)
+    proprio[:, 9:13] = [1.0, 0.0, 0.0, 0.0]
+    return {"camera": rng.integers(0, 256, (1, *image_size, 3), dtype=np.uint8),
+            "sonar": rng.uniform(0, 1, (1, *image_size)).astype(np.float32), "proprio": proprio,
+            "mask": np.ones((1, 3), np.float32), "goal_body": np.array([[4.0, 1.0, -0.5]], np.float32),
+            "dvl_valid": np.array([True])}
+
+
+# ------------------------------------------------------------------------------ child processes
+def child_torch(models_dir: Path, image_size: tuple[int, int], repeats: int) -> dict:
+    import numpy as np
+    import torch
+
+    from aquajepa.control.candidates import PrimitiveBasis
+    from aquajepa.control.planner import EnsemblePredictor, RecedingHorizonPlanner
+    from aquajepa.control.rollout import load_checked_model
+    from aquajepa.data.windows import observation_to_tensors
+    from aquajepa.models import fused
+
+    torch.set_num_threads(1)
+    after_import = peak_rss_mib()
+    models = [load_checked_model(models_dir / METHOD / f"seed{s}", METHOD) for s in SEEDS]
+    planner = RecedingHorizonPlanner(EnsemblePredictor(models), PrimitiveBasis.from_allocation())
+    planner.reset(1)
+    obs = observation(image_size)
+
+    def decide():
+        inputs = observation_to_tensors({k: obs[k] for k in ("camera", "sonar", "proprio", "mask")}, image_size)
+        return planner.plan(inputs, torch.from_numpy(obs["proprio"][:, :3]), torch.from_numpy(obs["dvl_valid"]),
+                            torch.from_numpy(obs["goal_body"]))
+
+    median, iqr = median_ms(decide, repeats)
+    best = int(np.asarray(decide().best_index)[0])
+    return {"backend": "torch bf16", "median_ms": median, "iqr_ms": iqr, "fused_kernel": fused.load() is not None,
+            "threads": torch.get_num_threads(), "rss_after_import_mib": after_import,
+            "peak_rss_mib": peak_rss_mib(), "best_index": best}
+
+
+def child_onnx(export_dir: Path, image_size: tuple[int, int], repeats: int, level: str) -> dict:
+    import numpy as np
+    import onnxruntime
+
+    from aquajepa.deploy import OnnxPlanner
+
+    after_import = peak_rss_mib()
+    planner = OnnxPlanner(export_dir, threads=1, optimization=level)
+    planner.reset(1)
+    obs = observation(image_size)
+
+    def decide():
+        return planner.plan(obs["camera"], obs["sonar"], obs["proprio"], obs["goal_body"], obs["dvl_valid"],
+                            mask=obs["mask"])
+
+    median, iqr = median_ms(decide, repeats)
+    feeds = {k: obs[k] for k in ("camera", "sonar", "proprio", "mask", "dvl_valid")}
+    encoder, _ = median_ms(lambda: planner.encoders[0].run(None, feeds), repeats)
+    latents = np.stack([e.run(None, feeds)[0] for e in planner.encoders])
+    state = {"latents": latents, "goal_body": obs["goal_body"], "previous_command": np.zeros((1, 8), np.float32),
+             "base_velocity": np.zeros((1, 3), np.float32), "residual": np.zeros((1, 3), np.float32)}
+    scorer, _ = median_ms(lambda: planner.scorer.run(None, state), repeats)
+    return {"backend": f"onnxruntime fp32 ({level})", "median_ms": median, "iqr_ms": iqr,
+            "one_encoder_ms": encoder, "scorer_ms": scorer, "onnxruntime": onnxruntime.__version__,
+            "rss_after_import_mib": after_import, "peak_rss_mib": peak_rss_mib(),
+            "torch_imported": "torch" in sys.modules, "best_index": int(decide().best_index[0])}
+
+
+# ------------------------------------------------------------------------------------- parent
+def prepare(root: Path, image_size: tuple[int, int]) -> tuple[Path, Path]:
+    """Untrained checkpoints of the 3 members and their export (built once, in ``root``)."""
+    import torch
+
+    from aquajepa.control.export import export_planner
+    from aquajepa.models.registry import get
+    from aquajepa.models.world_model import WorldModel
+    from aquajepa.train.checkpoint import save_checkpoint
+
+    models = root / "models"
+    for seed in SEEDS:
+        torch.manual_seed(seed)
+        model = WorldModel(get(METHOD), image_size, torch.zeros(15), torch.ones(15), seed=seed)
+        save_checkpoint(model, models / METHOD / f"seed{seed}", {"note": "untrained latency model"})
+    export = root / "export"
+    export_planner([models / METHOD / f"seed{s}" for s in SEEDS], export, camera_size=image_size,
+                   sonar_size=image_size)
+    return models, export
+
+
+def run_child(args: list[str]) -> dict:
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    done = subprocess.run([sys.executable, __file__, *args], capture_output=True, text=True, env=env, check=False)
+    if done.returncode != 0:
+        raise SystemExit(f"child {args} failed:\n{done.stderr}")
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=50)
+    parser.add_argument("--image-size", default="96x128")
+    parser.add_argument("--levels", default="all,extended,basic,disable")
+    parser.add_argument("--json", type=Path)
+    parser.add_argument("--child", choices=("torch", "onnx"), help=argparse.SUPPRESS)
+    parser.add_argument("--dir", type=Path, help=argparse.SUPPRESS)
+    parser.add_argument("--level", default="all", help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    h, w = (int(v) for v in args.image_size.split("x"))
+    if args.child == "torch":
+        print(json.dumps(child_torch(args.dir, (h, w), args.repeats)))
+        return
+    if args.child == "onnx":
+        print(json.dumps(child_onnx(args.dir, (h, w), args.repeats, args.level)))
+        return
+
+    from aquajepa.control.candidates import NUM_CANDIDATES
+
+    common = ["--repeats", str(args.repeats), "--image-size", args.image_size]
+    with tempfile.TemporaryDirectory(prefix="deploy-latency-") as tmp:
+        start = time.perf_counter()
+        models, export = prepare(Path(tmp), (h, w))
+        print(f"exported {len(SEEDS)} members in {time.perf_counter() - start:.0f} s; B=1, {len(SEEDS)} members, "
+              f"{NUM_CANDIDATES} candidates, {h}x{w}, one thread; {os.cpu_count()} CPUs ({platform.processor() or platform.machine()}), "
+              f"load average {os.getloadavg()[0]:.1f}")
+        results = [run_child(["--child", "torch", "--dir", str(models), *common])]
+        results += [run_child(["--child", "onnx", "--dir", str(export), "--level", level, *common])
+                    for level in args.levels.split(",")]
+    torch_ms = results[0]["median_ms"]
+    for r in results:
+        extra = (f" (one encoder {r['one_encoder_ms']:.2f}, scorer {r['scorer_ms']:.2f})" if "scorer_ms" in r else "")
+        print(f"{r['backend']:<32} median {r['median_ms']:7.2f} ms (IQR {r['iqr_ms']:.2f}){extra}; "
+              f"torch/this {torch_ms / r['median_ms']:4.2f}x; RSS after imports {r['rss_after_import_mib']:6.0f} MiB, "
+              f"peak {r['peak_rss_mib']:6.0f} MiB; best candidate {r['best_index']}")
+    if args.json:
+        args.json.write_text(json.dumps({"image_size": [h, w], "members": len(SEEDS), "candidates": NUM_CANDIDATES,
+                                         "repeats": args.repeats, "results": results}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
