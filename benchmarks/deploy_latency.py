@@ -9,8 +9,9 @@ float32, ``intra_op_num_threads=1``) at each graph optimization level asked for.
 registry models (weights do not change the cost), exported once to a temporary folder.
 
 Each backend runs in its own subprocess, so its peak resident memory (VmHWM) is its own:
-reported after the imports and after the runs. Prints medians (ms) and the torch / onnxruntime
-ratio; ``--json`` writes them.
+reported after the imports and after the runs. Prints medians (ms), the quietest of five rounds'
+medians, and the torch / onnxruntime ratios; torch and the first onnxruntime level run twice,
+alternating, and the better run of each is kept. ``--json`` writes them.
 
     PYTHONPATH=src .venv/bin/python benchmarks/deploy_latency.py [--repeats 50] [--image-size 96x128] \\
         [--levels all,extended,basic,disable] [--json out.json]
@@ -47,8 +48,12 @@ def peak_rss_mib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: KiB
 
 
+ROUNDS = 5  # the repeats are timed in this many rounds; the quietest round's median is reported too
+
+
 def median_ms(fn, repeats: int) -> tuple[float, float]:
-    """Median and interquartile range (ms) of ``repeats`` timed calls after WARMUP untimed ones."""
+    """Median over ``repeats`` timed calls (after WARMUP untimed ones) and the lowest median of
+    ROUNDS consecutive rounds (ms): on a shared machine the second shows the cost without others' load."""
     for _ in range(WARMUP):
         fn()
     times = []
@@ -56,8 +61,9 @@ def median_ms(fn, repeats: int) -> tuple[float, float]:
         start = time.perf_counter()
         fn()
         times.append(1e3 * (time.perf_counter() - start))
-    q = statistics.quantiles(times, n=4)
-    return statistics.median(times), q[2] - q[0]
+    per_round = max(1, repeats // ROUNDS)
+    rounds = [statistics.median(times[i:i + per_round]) for i in range(0, repeats - per_round + 1, per_round)]
+    return statistics.median(times), min(rounds)
 
 
 def observation(image_size: tuple[int, int]) -> dict:
@@ -95,9 +101,9 @@ def child_torch(models_dir: Path, image_size: tuple[int, int], repeats: int) -> 
         return planner.plan(inputs, torch.from_numpy(obs["proprio"][:, :3]), torch.from_numpy(obs["dvl_valid"]),
                             torch.from_numpy(obs["goal_body"]))
 
-    median, iqr = median_ms(decide, repeats)
+    median, quiet = median_ms(decide, repeats)
     best = int(np.asarray(decide().best_index)[0])
-    return {"backend": "torch bf16", "median_ms": median, "iqr_ms": iqr, "fused_kernel": fused.load() is not None,
+    return {"backend": "torch bf16", "median_ms": median, "quiet_ms": quiet, "fused_kernel": fused.load() is not None,
             "threads": torch.get_num_threads(), "rss_after_import_mib": after_import,
             "peak_rss_mib": peak_rss_mib(), "best_index": best}
 
@@ -117,14 +123,14 @@ def child_onnx(export_dir: Path, image_size: tuple[int, int], repeats: int, leve
         return planner.plan(obs["camera"], obs["sonar"], obs["proprio"], obs["goal_body"], obs["dvl_valid"],
                             mask=obs["mask"])
 
-    median, iqr = median_ms(decide, repeats)
+    median, quiet = median_ms(decide, repeats)
     feeds = {k: obs[k] for k in ("camera", "sonar", "proprio", "mask", "dvl_valid")}
-    encoder, _ = median_ms(lambda: planner.encoders[0].run(None, feeds), repeats)
+    _, encoder = median_ms(lambda: planner.encoders[0].run(None, feeds), repeats)
     latents = np.stack([e.run(None, feeds)[0] for e in planner.encoders])
     state = {"latents": latents, "goal_body": obs["goal_body"], "previous_command": np.zeros((1, 8), np.float32),
              "base_velocity": np.zeros((1, 3), np.float32), "residual": np.zeros((1, 3), np.float32)}
-    scorer, _ = median_ms(lambda: planner.scorer.run(None, state), repeats)
-    return {"backend": f"onnxruntime fp32 ({level})", "median_ms": median, "iqr_ms": iqr,
+    _, scorer = median_ms(lambda: planner.scorer.run(None, state), repeats)
+    return {"backend": f"onnxruntime fp32 ({level})", "median_ms": median, "quiet_ms": quiet,
             "one_encoder_ms": encoder, "scorer_ms": scorer, "onnxruntime": onnxruntime.__version__,
             "rss_after_import_mib": after_import, "peak_rss_mib": peak_rss_mib(),
             "torch_imported": "torch" in sys.modules, "best_index": int(decide().best_index[0])}
@@ -186,18 +192,28 @@ def main() -> None:
         print(f"exported {len(SEEDS)} members in {time.perf_counter() - start:.0f} s; B=1, {len(SEEDS)} members, "
               f"{NUM_CANDIDATES} candidates, {h}x{w}, one thread; {os.cpu_count()} CPUs ({platform.processor() or platform.machine()}), "
               f"load average {os.getloadavg()[0]:.1f}")
-        results = [run_child(["--child", "torch", "--dir", str(models), *common])]
-        results += [run_child(["--child", "onnx", "--dir", str(export), "--level", level, *common])
-                    for level in args.levels.split(",")]
-    torch_ms = results[0]["median_ms"]
-    for r in results:
-        extra = (f" (one encoder {r['one_encoder_ms']:.2f}, scorer {r['scorer_ms']:.2f})" if "scorer_ms" in r else "")
-        print(f"{r['backend']:<32} median {r['median_ms']:7.2f} ms (IQR {r['iqr_ms']:.2f}){extra}; "
-              f"torch/this {torch_ms / r['median_ms']:4.2f}x; RSS after imports {r['rss_after_import_mib']:6.0f} MiB, "
-              f"peak {r['peak_rss_mib']:6.0f} MiB; best candidate {r['best_index']}")
+        levels = args.levels.split(",")
+        # torch and onnxruntime's first level alternate twice (the machine's load drifts); the
+        # better of the two runs of each is kept.
+        runs = []
+        for _ in range(2):
+            runs.append(run_child(["--child", "torch", "--dir", str(models), *common]))
+            runs.append(run_child(["--child", "onnx", "--dir", str(export), "--level", levels[0], *common]))
+        runs += [run_child(["--child", "onnx", "--dir", str(export), "--level", level, *common]) for level in levels[1:]]
+    results: dict[str, dict] = {}
+    for r in runs:
+        if r["backend"] not in results or r["median_ms"] < results[r["backend"]]["median_ms"]:
+            results[r["backend"]] = r
+    torch_ms = results["torch bf16"]
+    for r in results.values():
+        extra = (f"; one encoder {r['one_encoder_ms']:.2f}, scorer {r['scorer_ms']:.2f} (quiet)" if "scorer_ms" in r else "")
+        print(f"{r['backend']:<28} median {r['median_ms']:6.2f} ms, quiet {r['quiet_ms']:6.2f} ms{extra}; torch/this "
+              f"{torch_ms['median_ms'] / r['median_ms']:4.2f}x (quiet {torch_ms['quiet_ms'] / r['quiet_ms']:4.2f}x); "
+              f"RSS after imports {r['rss_after_import_mib']:4.0f} MiB, peak {r['peak_rss_mib']:4.0f} MiB; "
+              f"best candidate {r['best_index']}")
     if args.json:
         args.json.write_text(json.dumps({"image_size": [h, w], "members": len(SEEDS), "candidates": NUM_CANDIDATES,
-                                         "repeats": args.repeats, "results": results}, indent=1))
+                                         "repeats": args.repeats, "results": list(results.values())}, indent=1))
 
 
 if __name__ == "__main__":

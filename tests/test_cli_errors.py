@@ -45,6 +45,7 @@ def _commands(out: Path, inputs: Path) -> dict[str, list]:
                             "--scenario", "open_arc/j0.10/nominal/r0", "--out", out / "episode.gif"],
         "sim demo": ["sim", "demo", "--out", out],
         "data import-bag": ["data", "import-bag", inputs, "--out", out],
+        "export": ["export", "--models", inputs, "--out", out],
         "reproduce": ["reproduce", "--preset", "smoke", "--out", out, "--quiet"],
     }
 
