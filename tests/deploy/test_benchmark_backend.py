@@ -16,6 +16,8 @@ from aquajepa.benchmark.shards import load_trajectory
 from aquajepa.cli import app
 from aquajepa.sim import factorial_scenarios
 
+pytestmark = pytest.mark.slow  # a recorded closed loop / a study, and exports: tens of seconds
+
 
 @pytest.fixture(scope="module")
 def short_scenarios():

@@ -25,6 +25,8 @@ from aquajepa.control.rollout import PlannerController, load_checked_model, run_
 from aquajepa.deploy import OnnxPlanner
 from aquajepa.sim import SensorConfig, factorial_scenarios
 
+pytestmark = pytest.mark.slow  # a recorded closed loop / a study, and exports: tens of seconds
+
 BF16_COST_TOLERANCE = 0.02
 FP32_COST_TOLERANCE = 1e-5
 MIN_AGREEMENT = 0.99
