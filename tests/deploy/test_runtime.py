@@ -83,6 +83,9 @@ def test_dvl_loss_uses_the_planners_estimate_and_freezes_the_residual(exported):
     np.testing.assert_array_equal(plan.residual[0], residual[0])  # frozen while lost
     assert np.any(plan.residual[1] != residual[1])
     assert not planner.state.pending_from_valid[0]
+    with pytest.raises(DeployError, match=r"inputs hold 1 vehicle\(s\) but the planner's state 2; call reset"):
+        one = sensors(1)
+        planner.plan(**{k: one[k] for k in ("camera", "sonar", "proprio", "goal_body", "dvl_valid")})
 
 
 @pytest.mark.parametrize(("field", "value", "pattern"), [

@@ -202,8 +202,11 @@ class OnnxPlanner:
     def _plan(self, feeds: Mapping[str, np.ndarray]) -> Plan:
         batch = feeds["proprio"].shape[0]
         state = self.state
-        if state is None or state.residual.shape[0] != batch:
+        if state is None:
             state = PlannerState.initial(batch)
+        elif state.residual.shape[0] != batch:
+            raise DeployError(f"inputs hold {batch} vehicle(s) but the planner's state {state.residual.shape[0]}; "
+                              "call reset(batch) first")
         valid = feeds["dvl_valid"].astype(bool)
         dvl_velocity = feeds["proprio"][:, DVL_VELOCITY]  # read only where valid
         residual = state.residual
