@@ -1,7 +1,7 @@
 # study: the paper's full closed-loop design on this 2-core CPU machine, in <= 90 minutes.
 # The paper's corpus (150 episodes x 30 s, 120/15/15) at 48x64 images; every method a claim of
 # the report needs (C1 base vs state-only, C2 robust vs w/o modality dropout, C3 w/o margin,
-# C4 supervised, C5 base vs AquaJEPA-S seed-wise) for seeds 11, 22, 33, trained for EPOCHS_PLACEHOLDER
+# C4 supervised, C5 base vs AquaJEPA-S seed-wise) for seeds 11, 22, 33, trained for 4
 # epochs (chosen from the measured learning curve in docs/results.md "Learning curve": the
 # validation score of base and robust at 48x64; 96x128 trains 2.4x slower per sample);
 # both closed-loop studies on all 120 factorial scenarios (5 replicates x 24 cells, 55 s, the
@@ -17,7 +17,7 @@ data:
 train:
   methods: [aquajepa_base, aquajepa_s, aquajepa_robust, state_only, supervised, wo_margin, wo_modality_dropout]
   seeds: [11, 22, 33]
-  epochs: 3
+  epochs: 4
   batch_size: 64
 closed_loop:
   ensemble:
@@ -26,6 +26,11 @@ closed_loop:
   seedwise:
     controllers: [aquajepa_base, aquajepa_s, state_only]
     seeds: [11, 22, 33]
+  # The diagnostic controllers (floor, reactive law, perfect-model ceiling) on the same 120
+  # scenarios: the report's "Benchmark calibration" section, never the paper's tables.
+  calibration:
+    enabled: true
+    controllers: [blind, reactive, oracle]
   replicates: 5
   duration: 55.0
   layouts: [open_arc, east_corridor, north_slalom]

@@ -42,6 +42,9 @@ def register(app: typer.Typer) -> None:
         trace: Annotated[Path | None, typer.Option(
             "--trace", help="also write each planner's per-replan trace, one Parquet per episode, into this "
                             "directory (resumable; docs/planner.md)")] = None,
+        controller_backend: Annotated[str, typer.Option(
+            "--controller-backend", help="torch: the planner in PyTorch; onnx: exported to OUT/onnx/ and run "
+                                         "on onnxruntime (aquajepa.deploy, docs/deploy.md)")] = "torch",
         progress: Annotated[bool, typer.Option("--progress/--no-progress")] = True,
     ) -> None:
         """Run the paired closed-loop benchmark: every controller of a study on every scenario."""
@@ -62,7 +65,8 @@ def register(app: typer.Typer) -> None:
                     raise ValueError("--methods: give at least one controller of the study")
             table = run_study(models, study, out, replicates=replicates, image_size=size, seeds=seed_list,
                               methods=method_list, batch_size=batch_size, progress=progress,
-                              torch_threads=threads, workers=workers, execution=execution, trace_dir=trace)
+                              torch_threads=threads, workers=workers, execution=execution, trace_dir=trace,
+                              controller_backend=controller_backend)
         except ValueError as error:
             typer.echo(f"error: {error}", err=True)
             raise typer.Exit(2) from None

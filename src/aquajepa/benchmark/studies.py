@@ -34,13 +34,16 @@ BATCH_LIMITS: dict[str, int] = {ORACLE: 6}
 
 @dataclass(frozen=True)
 class ControllerSpec:
-    """One closed-loop controller of a study: a method with its checkpoints (none for the non-learned ones) and
-    how its planner runs a chosen candidate (``execution``, see ``control.planner.select_sequence``)."""
+    """One closed-loop controller of a study: a method with its checkpoints (none for the non-learned
+    ones), how its planner runs a chosen candidate (``execution``, see
+    ``control.planner.select_sequence``) and, for the ``onnx`` controller backend, the export folder
+    its planner runs from (``onnx_dir``; None = the torch planner)."""
 
     method: str
     seed: int
     checkpoints: tuple[Path, ...] = ()
     execution: str = "sequence"
+    onnx_dir: Path | None = None
 
     @property
     def label(self) -> str:

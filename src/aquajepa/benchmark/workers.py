@@ -6,6 +6,8 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from aquajepa.benchmark.shards import ShardStore
 from aquajepa.benchmark.studies import BLIND, ORACLE, REACTIVE, ControllerSpec
 from aquajepa.benchmark.trace import trace_store, write_traces
@@ -14,10 +16,32 @@ from aquajepa.control.rollout import Controller, load_checked_model, run_episode
 PROGRESS_EVERY = 10  # steps a worker batches into one progress message
 
 
+class OnnxController:
+    """The exported planner (``aquajepa.deploy.OnnxPlanner``) as a closed-loop controller: the
+    ``--controller-backend onnx`` twin of ``PlannerController``."""
+
+    def __init__(self, planner: Any) -> None:
+        self.planner = planner
+
+    @property
+    def needs_images(self) -> bool:
+        return bool(self.planner.needs_images)
+
+    def reset(self, batch: int) -> None:
+        self.planner.reset(batch)
+
+    def act(self, obs: dict[str, np.ndarray], goal_body: np.ndarray, dvl_valid: np.ndarray
+            ) -> tuple[np.ndarray, np.ndarray]:
+        plan = self.planner.plan(obs.get("camera"), obs.get("sonar"), obs["proprio"], goal_body, dvl_valid,
+                                 mask=obs["mask"])
+        return plan.commands.astype(np.float64), plan.best_index
+
+
 def build_controller(spec: ControllerSpec, models: dict[Path, Any], basis, trace: bool = False) -> Controller:
-    """The runnable controller of ``spec`` from already loaded (checked) models; ``trace``: a
-    learned planner keeps per-replan records (reactive, blind and oracle have none). The oracle
-    carries the ``env_factory`` that builds its environments (it reads their worlds)."""
+    """The runnable controller of ``spec`` from already loaded (checked) models, or from its
+    export folder for the onnx backend (onnxruntime with as many threads as torch has); ``trace``:
+    a torch learned planner keeps per-replan records (reactive, blind, oracle and onnx have none).
+    The oracle carries the ``env_factory`` that builds its environments (it reads their worlds)."""
     from aquajepa.control.planner import EnsemblePredictor
     from aquajepa.control.rollout import PlannerController, ReactiveController
 
@@ -27,6 +51,12 @@ def build_controller(spec: ControllerSpec, models: dict[Path, Any], basis, trace
         from aquajepa.benchmark.diagnostics import BlindController, OracleController
 
         return BlindController(basis) if spec.method == BLIND else OracleController(basis, execution=spec.execution)
+    if spec.onnx_dir is not None:
+        import torch
+
+        from aquajepa.deploy.planner import OnnxPlanner
+
+        return OnnxController(OnnxPlanner(spec.onnx_dir, threads=torch.get_num_threads()))
     return PlannerController(EnsemblePredictor([models[c] for c in spec.checkpoints]), basis,
                              execution=spec.execution, trace=trace)
 
