@@ -35,16 +35,18 @@ import smoke_digests  # noqa: E402
 # sequence execution (issue 14) and the benchmark's design and calibration (issue 13), which
 # change every closed-loop number and, through the vehicle, the data. The calibration study
 # (blind and oracle in the smoke preset) added its own two digests, recorded with the faster
-# oracle; every other digest was unchanged by both.
-RECORDED_FROM = "the planner-execution and calibration changes (issues 13, 14)"
+# oracle; every other digest was unchanged by both. Re-recorded after the candidate amplitudes were
+# stretched to the 0.45 limit (docs/planner.md "Amplitudes"): every closed-loop digest (and the
+# overview scenes, which draw the trajectories) changed; data, weights, training and prediction did not.
+RECORDED_FROM = "the planner's stretched amplitudes (issue 13)"
 RECORDED_DIGESTS = {
-    "closed_loop/calibration (1)": "919dcdc4ff4ca6331e8eae89c19a551c2344b1fe534a85268c07132971f84387",
-    "closed_loop/ensemble (1)": "887ebed0ceb10f44eccad217fa6d92071a18858eb02b0f05099c49deab4c8f93",
-    "closed_loop/seedwise (1)": "e2800cbb410b397054b4aa1737d150751ce2ba62bfee166068fe45014b7357df",
+    "closed_loop/calibration (1)": "e9f26bfb9075d3c7f3e679760a3a16086f1eb79fab3c5fa351ae8fb348a8415a",
+    "closed_loop/ensemble (1)": "bd42e93580e8553c80c0ca2a5fd20aa28d489e72abe3297c4181cbffdeb7b8c8",
+    "closed_loop/seedwise (1)": "dd898474ebbb5641b0b75b98013e7e5f126bfd6f19a37f1d5bb3e210fd9c24d5",
     "data (114)": "428de43e98e47c4c194427b1264807114101edb7ebbc33d186441cbab41c19f6",
-    "episodes (20)": "6b4756b3138cddbfe854cb28e35232d5d472d27a28457eba31d60932fe041722",
-    "episodes/calibration (8)": "2266e2c6f4494126eac0c8675bee412355ff18ec6e1bd4f9e4ec6d6f9d091242",
-    "overviews (2)": "831c0c06a495153e2bffefa7fc21af4d854ce4fbd326476f4119b81860f8c0a6",
+    "episodes (20)": "12ab646f6ff76fa0e74c31061edb3576dc18d9c8d5a952f514607da2028888e9",
+    "episodes/calibration (8)": "25dd4ad689c70f9649be9b5df15b4f57cc55d3d38fac94127abc29af572bd4a5",
+    "overviews (2)": "1681251f75fc11447a7b1841999bfd1dfcfddf458d5796fc490ac789000a873f",
     "prediction (1)": "1a52c5617e8ef0bf106d17fa9e58a60501e4970b556a30909fc8c523eabc2e1e",
     "training (3)": "cb504edc8eff75cebbc2685dddebbf746cb5468271bd70afc2e2acd8a0163c4a",
     "weights (3)": "fc1decc9ac6366d37886047c0b3e0d4088a63bb3e704b982b58103a86e5f4228",
