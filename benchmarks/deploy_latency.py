@@ -4,17 +4,20 @@ One decision = one replan of one vehicle (B = 1): the 3-member ensemble encodes 
 (camera and sonar 96 x 128 unless ``--image-size``) and scores the whole candidate library, and
 the planner picks the argmin. torch runs it as the closed loop does (``observation_to_tensors``
 + ``RecedingHorizonPlanner.plan``: bf16 autocast encoders, the fused GroupNorm+GELU kernel when
-built, ``torch.set_num_threads(1)``); onnxruntime runs the export (``aquajepa.deploy.OnnxPlanner.plan``,
-float32, ``intra_op_num_threads=1``) at each graph optimization level asked for. Untrained
-registry models (weights do not change the cost), exported once to a temporary folder.
+built, ``torch.set_num_threads(1)``); onnxruntime runs the exports (``aquajepa.deploy.OnnxPlanner.plan``,
+``intra_op_num_threads=1``): float32 (the fused encoders graph), int8 encoder convolutions
+(``--quantize int8``) and float32 with one session per member (exports without ``encoders.onnx``),
+then float32 at each further graph optimization level asked for. Untrained registry models
+(weights do not change the cost), exported once to a temporary folder.
 
 Each backend runs in its own subprocess, so its peak resident memory (VmHWM) is its own:
 reported after the imports and after the runs. Prints medians (ms), the quietest of five rounds'
-medians, and the torch / onnxruntime ratios; torch and the first onnxruntime level run twice,
-alternating, and the better run of each is kept. ``--json`` writes them.
+medians, and the torch / onnxruntime ratios; torch and the variants (at the first level) run
+``--alternations`` times, alternating, and the best run of each is kept. ``--json`` writes them.
 
     PYTHONPATH=src .venv/bin/python benchmarks/deploy_latency.py [--repeats 50] [--image-size 96x128] \\
-        [--levels all,extended,basic,disable] [--json out.json]
+        [--levels all,extended,basic,disable] [--variants "fp32,int8,fp32 per-member"] [--alternations 2] \\
+        [--json out.json]
 """
 
 from __future__ import annotations
@@ -125,23 +128,32 @@ def child_onnx(export_dir: Path, image_size: tuple[int, int], repeats: int, leve
 
     median, quiet = median_ms(decide, repeats)
     feeds = {k: obs[k] for k in ("camera", "sonar", "proprio", "mask", "dvl_valid")}
-    _, encoder = median_ms(lambda: planner.encoders[0].run(None, feeds), repeats)
-    latents = np.stack([e.run(None, feeds)[0] for e in planner.encoders])
-    state = {"latents": latents, "goal_body": obs["goal_body"], "previous_command": np.zeros((1, 8), np.float32),
-             "base_velocity": np.zeros((1, 3), np.float32), "residual": np.zeros((1, 3), np.float32)}
+    _, encoders = median_ms(lambda: planner.encode(feeds), repeats)
+    state = {"latents": planner.encode(feeds), "goal_body": obs["goal_body"],
+             "previous_command": np.zeros((1, 8), np.float32), "base_velocity": np.zeros((1, 3), np.float32),
+             "residual": np.zeros((1, 3), np.float32)}
     _, scorer = median_ms(lambda: planner.scorer.run(None, state), repeats)
-    return {"backend": f"onnxruntime fp32 ({level})", "median_ms": median, "quiet_ms": quiet,
-            "one_encoder_ms": encoder, "scorer_ms": scorer, "onnxruntime": onnxruntime.__version__,
+    precision = "int8 conv" if planner.quantization == "int8" else "fp32"
+    layout = "" if planner.fused_encoders is not None else ", per-member"
+    return {"backend": f"onnxruntime {precision} ({level}{layout})", "median_ms": median, "quiet_ms": quiet,
+            "encoders_ms": encoders, "scorer_ms": scorer, "onnxruntime": onnxruntime.__version__,
             "rss_after_import_mib": after_import, "peak_rss_mib": peak_rss_mib(),
             "torch_imported": "torch" in sys.modules, "best_index": int(decide().best_index[0])}
 
 
 # ------------------------------------------------------------------------------------- parent
-def prepare(root: Path, image_size: tuple[int, int]) -> tuple[Path, Path]:
-    """Untrained checkpoints of the 3 members and their export (built once, in ``root``)."""
+def prepare(root: Path, image_size: tuple[int, int]) -> tuple[Path, dict[str, Path]]:
+    """Untrained checkpoints of the 3 members and their exports (built once, in ``root``): float32;
+    float32 without the fused encoders graph (per-member sessions, as exports before it); int8
+    convolutions calibrated on a synthetic store (weights and calibration do not change the cost)."""
+    import json as json_module
+    import shutil
+
     import torch
 
     from aquajepa.control.export import export_planner
+    from aquajepa.data.synthetic import synthetic_store
+    from aquajepa.deploy.manifest import MANIFEST_FILE
     from aquajepa.models.registry import get
     from aquajepa.models.world_model import WorldModel
     from aquajepa.train.checkpoint import save_checkpoint
@@ -151,10 +163,19 @@ def prepare(root: Path, image_size: tuple[int, int]) -> tuple[Path, Path]:
         torch.manual_seed(seed)
         model = WorldModel(get(METHOD), image_size, torch.zeros(15), torch.ones(15), seed=seed)
         save_checkpoint(model, models / METHOD / f"seed{seed}", {"note": "untrained latency model"})
-    export = root / "export"
-    export_planner([models / METHOD / f"seed{s}" for s in SEEDS], export, camera_size=image_size,
-                   sonar_size=image_size)
-    return models, export
+    checkpoints = [models / METHOD / f"seed{s}" for s in SEEDS]
+    exports = {"fp32": root / "export", "int8": root / "export-int8", "fp32 per-member": root / "export-per-member"}
+    export_planner(checkpoints, exports["fp32"], camera_size=image_size, sonar_size=image_size)
+    store = synthetic_store(root / "store", num_episodes=5, num_ticks=20, image_size=image_size,
+                            sonar_shape=image_size).path
+    export_planner(checkpoints, exports["int8"], camera_size=image_size, sonar_size=image_size, quantize="int8",
+                   calibration=store)
+    shutil.copytree(exports["fp32"], exports["fp32 per-member"])
+    manifest_path = exports["fp32 per-member"] / MANIFEST_FILE
+    manifest = json_module.loads(manifest_path.read_text())
+    (exports["fp32 per-member"] / manifest.pop("fused_encoders")["file"]).unlink()
+    manifest_path.write_text(json_module.dumps(manifest))
+    return models, exports
 
 
 def run_child(args: list[str]) -> dict:
@@ -170,6 +191,9 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=50)
     parser.add_argument("--image-size", default="96x128")
     parser.add_argument("--levels", default="all,extended,basic,disable")
+    parser.add_argument("--variants", default="fp32,int8,fp32 per-member",
+                        help="exports to time at the first level: fp32, int8, 'fp32 per-member'")
+    parser.add_argument("--alternations", type=int, default=2, help="torch and the variants alternate this often")
     parser.add_argument("--json", type=Path)
     parser.add_argument("--child", choices=("torch", "onnx"), help=argparse.SUPPRESS)
     parser.add_argument("--dir", type=Path, help=argparse.SUPPRESS)
@@ -188,26 +212,29 @@ def main() -> None:
     common = ["--repeats", str(args.repeats), "--image-size", args.image_size]
     with tempfile.TemporaryDirectory(prefix="deploy-latency-") as tmp:
         start = time.perf_counter()
-        models, export = prepare(Path(tmp), (h, w))
+        models, exports = prepare(Path(tmp), (h, w))
         print(f"exported {len(SEEDS)} members in {time.perf_counter() - start:.0f} s; B=1, {len(SEEDS)} members, "
               f"{NUM_CANDIDATES} candidates, {h}x{w}, one thread; {os.cpu_count()} CPUs ({platform.processor() or platform.machine()}), "
               f"load average {os.getloadavg()[0]:.1f}")
         levels = args.levels.split(",")
-        # torch and onnxruntime's first level alternate twice (the machine's load drifts); the
-        # better of the two runs of each is kept.
+        variants = [("torch", models, None)] + [("onnx", exports[v], levels[0]) for v in args.variants.split(",")]
+        # torch and every variant at the first level alternate (the machine's load drifts) --alternations
+        # times; the best run of each is kept. The other levels run once, on float32.
         runs = []
-        for _ in range(2):
-            runs.append(run_child(["--child", "torch", "--dir", str(models), *common]))
-            runs.append(run_child(["--child", "onnx", "--dir", str(export), "--level", levels[0], *common]))
-        runs += [run_child(["--child", "onnx", "--dir", str(export), "--level", level, *common]) for level in levels[1:]]
+        for _ in range(args.alternations):
+            for child, folder, level in variants:
+                runs.append(run_child(["--child", child, "--dir", str(folder), *(["--level", level] if level else []),
+                                       *common]))
+        runs += [run_child(["--child", "onnx", "--dir", str(exports["fp32"]), "--level", level, *common])
+                 for level in levels[1:]]
     results: dict[str, dict] = {}
     for r in runs:
         if r["backend"] not in results or r["median_ms"] < results[r["backend"]]["median_ms"]:
             results[r["backend"]] = r
     torch_ms = results["torch bf16"]
     for r in results.values():
-        extra = (f"; one encoder {r['one_encoder_ms']:.2f}, scorer {r['scorer_ms']:.2f} (quiet)" if "scorer_ms" in r else "")
-        print(f"{r['backend']:<28} median {r['median_ms']:6.2f} ms, quiet {r['quiet_ms']:6.2f} ms{extra}; torch/this "
+        extra = (f"; encoders {r['encoders_ms']:.2f}, scorer {r['scorer_ms']:.2f} (quiet)" if "scorer_ms" in r else "")
+        print(f"{r['backend']:<40} median {r['median_ms']:6.2f} ms, quiet {r['quiet_ms']:6.2f} ms{extra}; torch/this "
               f"{torch_ms['median_ms'] / r['median_ms']:4.2f}x (quiet {torch_ms['quiet_ms'] / r['quiet_ms']:4.2f}x); "
               f"RSS after imports {r['rss_after_import_mib']:4.0f} MiB, peak {r['peak_rss_mib']:4.0f} MiB; "
               f"best candidate {r['best_index']}")

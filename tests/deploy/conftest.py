@@ -35,3 +35,26 @@ def exported(trained_models, tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("export") / "planner"
     export_planner([trained_models / METHOD / f"seed{s}" for s in SEEDS], out, camera_size=IMAGE, sonar_size=SONAR)
     return out
+
+
+@pytest.fixture(scope="session")
+def calibration_store(tmp_path_factory) -> Path:
+    """Observations of the simulator's sensors for ``--quantize int8``: two 4 s episodes of the
+    data collection (other seeds than the closed loops the tests replay)."""
+    from aquajepa.data.collect import CollectConfig, collect
+
+    out = tmp_path_factory.mktemp("calibration") / "store"
+    summary = collect(CollectConfig(episodes=2, duration=4.0, image_size=IMAGE, seed=5), out, progress=False)
+    assert summary["written"] == 2, summary
+    return out
+
+
+@pytest.fixture(scope="session")
+def exported_int8(trained_models, calibration_store, tmp_path_factory) -> Path:
+    """The ensemble of ``exported`` with int8 encoder convolutions calibrated on ``calibration_store``."""
+    from aquajepa.control.export import export_planner
+
+    out = tmp_path_factory.mktemp("export-int8") / "planner"
+    export_planner([trained_models / METHOD / f"seed{s}" for s in SEEDS], out, camera_size=IMAGE, sonar_size=SONAR,
+                   quantize="int8", calibration=calibration_store)
+    return out

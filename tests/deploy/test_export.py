@@ -104,3 +104,42 @@ def test_export_refuses_bad_input_and_writes_nothing(trained_models, tmp_path):
     assert not out.exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["models", "taken"]  # no half-built folder left
     assert [p.name for p in taken.iterdir()] == ["notes.txt"]
+
+
+def test_export_refuses_bad_quantization_options_and_writes_nothing(trained_models, calibration_store, tmp_path):
+    runner = CliRunner()
+    out = tmp_path / "out"
+    base = ["export", "--models", str(trained_models / METHOD), "--seeds", "11", "--out", str(out)]
+    _one_line_exit_2(runner.invoke(app, [*base, "--quantize", "int4"]), "--quantize 'int4': must be one of none, int8")
+    _one_line_exit_2(runner.invoke(app, [*base, "--quantize", "int8"]), "--quantize int8 needs --calibration STORE")
+    _one_line_exit_2(runner.invoke(app, [*base, "--calibration", str(calibration_store)]),
+                     "--calibration is only read with --quantize int8")
+    _one_line_exit_2(runner.invoke(app, [*base, "--quantize", "int8", "--calibration", str(tmp_path)]),
+                     f"--calibration: {tmp_path}: not an aquajepa episode store")
+    _one_line_exit_2(runner.invoke(app, [*base, "--quantize", "int8", "--calibration", str(calibration_store),
+                                         "--camera-size", "48x64"]),
+                     f"--calibration {calibration_store}: its camera is 32x40, the export's camera size is 48x64")
+    assert not out.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == []  # no half-built folder left
+
+
+def test_export_int8_writes_quantized_encoders_and_records_it(trained_models, calibration_store, tmp_path):
+    out = tmp_path / "planner"
+    result = CliRunner().invoke(app, ["export", "--models", str(trained_models / METHOD), "--seeds", str(SEEDS[0]),
+                                      "--out", str(out), "--quantize", "int8", "--calibration", str(calibration_store)])
+    assert result.exit_code == 0, result.output
+    assert "int8 encoder convolutions" in result.output
+    manifest = json.loads((out / "manifest.json").read_text())
+    quantization = manifest["quantization"]
+    assert quantization["mode"] == "int8" and quantization["calibration"]["store"] == str(calibration_store)
+    assert quantization["calibration"]["samples"] == min(64, 40 * quantization["calibration"]["episodes"])  # 4 s at 10 Hz
+    planner = OnnxPlanner(out)
+    assert planner.quantization == "int8"
+    import onnx
+
+    assert "QuantizeLinear" in {n.op_type for n in onnx.load(str(out / f"encoder_seed{SEEDS[0]}.onnx")).graph.node}
+    rng = np.random.default_rng(2)
+    plan = planner.plan(rng.integers(0, 256, (2, *IMAGE, 3), dtype=np.uint8),
+                        rng.uniform(0, 1, (2, 96, 128)).astype(np.float32), rng.normal(size=(2, 15)).astype(np.float32),
+                        np.array([[3.0, 1.0, -0.5]] * 2, np.float32), np.array([True, False]))
+    assert plan.commands.shape == (2, HORIZON, 8) and np.all(np.isfinite(plan.costs))

@@ -130,3 +130,46 @@ def test_unusable_export_folders_are_refused_naming_the_file(exported, tmp_path,
     with pytest.raises(DeployError, match=pattern) as error:
         OnnxPlanner(folder)
     assert "\n" not in str(error.value)
+
+
+def test_the_fused_encoders_graph_gives_the_members_latents_and_plans(exported, tmp_path):
+    """Two members: ``encoders.onnx`` runs them in one call; an export without it (one session per
+    member, as exports before the fusion) loads too and plans the same."""
+    manifest = json.loads((exported / "manifest.json").read_text())
+    assert manifest["fused_encoders"]["file"] == "encoders.onnx" and manifest["fused_encoders"]["seeds"] == list(SEEDS)
+    assert manifest["quantization"] == {"mode": "none"}
+    fused = OnnxPlanner(exported)
+    assert fused.fused_encoders is not None and fused.encoders == [] and fused.quantization == "none"
+    older = {k: v for k, v in manifest.items() if k != "fused_encoders"}
+    per_member = _broken_copy(exported, tmp_path, lambda d: (
+        (d / "encoders.onnx").unlink(), (d / "manifest.json").write_text(json.dumps(older))))
+    separate = OnnxPlanner(per_member)
+    assert separate.fused_encoders is None and len(separate.encoders) == len(SEEDS)
+    s = sensors(3, seed=4)
+    s["dvl_valid"] = np.array([True, False, True])
+    feeds = {**{k: s[k] for k in ("camera", "sonar", "proprio", "dvl_valid")}, "mask": np.ones((3, 3), np.float32)}
+    latents = fused.encode(feeds)
+    assert latents.shape == (len(SEEDS), 3, 64)
+    np.testing.assert_allclose(latents, separate.encode(feeds), atol=1e-6)
+    inputs = {k: s[k] for k in ("camera", "sonar", "proprio", "goal_body", "dvl_valid")}
+    ours, theirs = fused.plan(**inputs), separate.plan(**inputs)
+    np.testing.assert_array_equal(ours.best_index, theirs.best_index)
+    np.testing.assert_allclose(ours.costs, theirs.costs, atol=1e-5)
+
+
+def test_exported_gelus_are_fused_by_onnxruntime(exported, tmp_path):
+    """The export writes GELU in the order onnxruntime fuses into one Gelu kernel (no Erf left)."""
+    import collections
+
+    import onnx
+    import onnxruntime as ort
+
+    for graph in (f"encoder_seed{SEEDS[0]}.onnx", "scorer.onnx"):
+        assert "Erf" in {n.op_type for n in onnx.load(str(exported / graph)).graph.node}
+        options = ort.SessionOptions()
+        options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_EXTENDED
+        options.optimized_model_filepath = str(tmp_path / graph)
+        options.intra_op_num_threads = 1
+        ort.InferenceSession(str(exported / graph), options, providers=["CPUExecutionProvider"])
+        ops = collections.Counter(n.op_type for n in onnx.load(str(tmp_path / graph)).graph.node)
+        assert ops["Gelu"] >= 1 and ops["Erf"] == 0, ops

@@ -27,6 +27,10 @@ def register(app: typer.Typer) -> None:
             "--sonar-size", help="BEAMSxBINS of the sonar images the vehicle delivers")] = "96x128",
         execution: Annotated[str, typer.Option(
             "--execution", help="sequence or first, as `aquajepa benchmark --execution`")] = "sequence",
+        quantize: Annotated[str, typer.Option(
+            "--quantize", help="none (float32) or int8 (the encoders' convolutions; approximate, docs/deploy.md)")] = "none",
+        calibration: Annotated[Path | None, typer.Option(
+            "--calibration", help="episode store whose train-split observations calibrate --quantize int8")] = None,
     ) -> None:
         """Export an ensemble and the shared planner to ONNX for `aquajepa.deploy` (onnxruntime, no torch)."""
         from aquajepa.parsing import parse_image_size, parse_seeds
@@ -47,10 +51,14 @@ def register(app: typer.Typer) -> None:
         try:
             from aquajepa.control.export import export_planner
 
-            manifest = export_planner(members, out, camera_size=camera, sonar_size=sonar, execution=execution)
+            manifest = export_planner(members, out, camera_size=camera, sonar_size=sonar, execution=execution,
+                                      quantize=quantize, calibration=calibration)
         except ValueError as error:
             fail(" ".join(str(error).split()))
-        files = [m["file"] for m in manifest["members"]] + [manifest["scorer"]["file"]]
+        files = ([m["file"] for m in manifest["members"]] + [manifest[k]["file"] for k in ("fused_encoders", "scorer")
+                                                             if k in manifest])
+        precision = "int8 encoder convolutions" if manifest["quantization"]["mode"] == "int8" else "float32"
         typer.echo(f"exported {manifest['method']} seeds {','.join(map(str, manifest['seeds']))} "
                    f"({manifest['num_candidates']} candidates, camera {'x'.join(map(str, manifest['camera_size']))}, "
-                   f"sonar {'x'.join(map(str, manifest['sonar_size']))}) -> {out}: {', '.join(files)}, manifest.json")
+                   f"sonar {'x'.join(map(str, manifest['sonar_size']))}, {precision}) -> {out}: "
+                   f"{', '.join(files)}, manifest.json")

@@ -14,9 +14,13 @@ planner at the next export.
   previous_command (B, 8), base_velocity (B, 3), residual (B, 3) -> candidates (B, C, K, 8),
   dv (M, B, C, 3), sonar_profile (M, B, C, 32), costs (B, C).
 
+* ``encoders.onnx`` (two or more members): the members' encoder graphs in one graph -> latents
+  (M, B, 64), which the runtime runs in one call (``export_optimize.fuse_member_encoders``).
+
 The batch axis B is dynamic; sensor sizes are fixed at export (``camera_size``, ``sonar_size``).
 Graphs are float32 (the closed loop's torch planner encodes under bf16 autocast; docs/deploy.md
-states the resulting tolerance). Every graph passes ``onnx.checker`` and is compared with torch
+states the resulting tolerance), GELUs written in the order onnxruntime fuses (the same numbers);
+``quantize="int8"`` makes the encoders' convolutions int8 (approximate, opt-in). Every graph passes ``onnx.checker`` and is compared with torch
 (float32) on a probe before the folder is published; the folder is built aside and renamed into
 place, so ``out`` is either the old export or the whole new one.
 """
@@ -39,6 +43,14 @@ from torch import nn
 from aquajepa import __version__
 from aquajepa.atomic import atomic_write_json, make_temporary_dir
 from aquajepa.control.candidates import PrimitiveBasis, candidate_names
+from aquajepa.control.export_optimize import (
+    FUSED_LATENTS,
+    INT8_SCHEME,
+    calibration_observations,
+    fuse_member_encoders,
+    quantize_encoder_int8,
+    reorder_gelu_for_fusion,
+)
 from aquajepa.control.planner import EnsemblePredictor, RecedingHorizonPlanner
 from aquajepa.control.rollout import load_checked_model
 from aquajepa.data.windows import camera_tensor_to_model, sonar_tensor_to_model
@@ -47,6 +59,7 @@ from aquajepa.deploy.manifest import (
     ENCODER_OUTPUTS,
     FORMAT,
     FORMAT_VERSION,
+    FUSED_ENCODERS_FILE,
     MANIFEST_FILE,
     SCORER_FILE,
     SCORER_INPUTS,
@@ -64,6 +77,7 @@ DEFAULT_SONAR_SIZE = (96, 128)  # beams x bins of the simulator's sonar fan (sim
 CHECKPOINT_FILES = ("model.safetensors", "config.json")
 # Largest |ORT - torch| allowed on the export probe (float32 both sides; seen ~1e-6).
 PROBE_TOLERANCE = 1e-3
+QUANTIZE_MODES = ("none", "int8")  # --quantize: float32 graphs, or int8 encoder convolutions (export_optimize)
 
 
 class EncoderGraph(nn.Module):
@@ -124,6 +138,9 @@ def _export_graph(module: nn.Module, args: tuple[torch.Tensor, ...], names: Sequ
         torch.onnx.export(module.eval(), args, str(path), input_names=list(names), output_names=list(outputs),
                           dynamic_shapes=dynamic, dynamo=True, opset_version=OPSET, verbose=False,
                           external_data=False)
+    graph = onnx.load(str(path))
+    if reorder_gelu_for_fusion(graph):  # the same numbers, in the order onnxruntime fuses into one Gelu
+        onnx.save(graph, str(path))
     onnx.checker.check_model(str(path), full_check=True)
 
 
@@ -139,21 +156,33 @@ def _probe_inputs(batch: int, camera_size: tuple[int, int], sonar_size: tuple[in
             "dvl_valid": torch.arange(batch) % 2 == 1}
 
 
-def _check_against_torch(path: Path, module: nn.Module, feeds: dict[str, torch.Tensor], names: Sequence[str]) -> None:
-    """Run the exported graph in onnxruntime on ``feeds`` and compare every output with torch's."""
+def _run_graph(path: Path, feeds: dict[str, Any], names: Sequence[str]) -> list[np.ndarray]:
+    """``names`` of the graph at ``path`` on the inputs it takes from ``feeds`` (tensors or arrays)."""
     import onnxruntime as ort
 
-    session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = 1  # a probe: the export need not take every core
+    session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
     wanted = {i.name for i in session.get_inputs()}
-    got = session.run(list(names), {k: v.numpy() for k, v in feeds.items() if k in wanted})
+    return session.run(list(names), {k: np.asarray(v) for k, v in feeds.items() if k in wanted})
+
+
+def _check_outputs(path: Path, got: Sequence[np.ndarray], expected: Sequence[np.ndarray], names: Sequence[str],
+                   against: str) -> None:
+    for name, ours, theirs in zip(names, got, expected, strict=True):
+        error = float(np.max(np.abs(ours - theirs))) if ours.size else 0.0
+        if ours.shape != tuple(theirs.shape) or not error <= PROBE_TOLERANCE:
+            raise RuntimeError(f"{path.name}: output {name!r} differs from {against} (shape {ours.shape} vs "
+                               f"{tuple(theirs.shape)}, max |diff| {error:.3g})")
+
+
+def _check_against_torch(path: Path, module: nn.Module, feeds: dict[str, torch.Tensor], names: Sequence[str]) -> None:
+    """Run the exported graph in onnxruntime on ``feeds`` and compare every output with torch's."""
+    got = _run_graph(path, feeds, names)
     with fused.disabled(), torch.no_grad():
         expected = module(*feeds.values())
     expected = expected if isinstance(expected, tuple) else (expected,)
-    for name, ours, theirs in zip(names, got, expected, strict=True):
-        error = float(np.max(np.abs(ours - theirs.numpy()))) if ours.size else 0.0
-        if ours.shape != tuple(theirs.shape) or not error <= PROBE_TOLERANCE:
-            raise RuntimeError(f"{path.name}: output {name!r} differs from torch (shape {ours.shape} vs "
-                               f"{tuple(theirs.shape)}, max |diff| {error:.3g})")
+    _check_outputs(path, got, [e.numpy() for e in expected], names, "torch")
 
 
 def _publish(built: Path, out: Path) -> None:
@@ -188,19 +217,29 @@ def check_out_dir(out: Path) -> None:
 
 def export_planner(checkpoints: Sequence[str | Path], out: str | Path, method: str | None = None,
                    camera_size: tuple[int, int] | None = None,
-                   sonar_size: tuple[int, int] = DEFAULT_SONAR_SIZE, execution: str = "sequence") -> dict[str, Any]:
+                   sonar_size: tuple[int, int] = DEFAULT_SONAR_SIZE, execution: str = "sequence",
+                   quantize: str = "none", calibration: str | Path | None = None) -> dict[str, Any]:
     """Export the ensemble of ``checkpoints`` (one per member, ``<method>/seed<S>`` dirs) to ``out``.
 
     ``method`` defaults to the first checkpoint's; ``camera_size`` (H, W) of the camera images
     the runtime is given (default the models' image size) and ``sonar_size`` (beams, bins) of its
-    sonar are fixed in the graphs. Returns the manifest. Raises ValueError (a checkpoint that
-    cannot drive the planner, members that disagree, a bad ``out``) before anything is written.
+    sonar are fixed in the graphs. ``quantize="int8"`` quantizes the encoders' convolutions,
+    calibrated on observations of the episode store ``calibration`` (``export_optimize``; the
+    numbers change, docs/deploy.md). With two or more members the encoders are also written
+    fused into one graph (``encoders.onnx``), which the runtime runs. Returns the manifest.
+    Raises ValueError (a checkpoint that cannot drive the planner, members that disagree, a bad
+    ``out``, ``quantize`` or calibration store) before anything is written.
     """
     from aquajepa.train.checkpoint import read_config
 
     out = Path(out)
     check_deploy_packages()
     check_out_dir(out)
+    if quantize not in QUANTIZE_MODES:
+        raise DeployError(f"--quantize {quantize!r}: must be one of {', '.join(QUANTIZE_MODES)}")
+    if (quantize == "int8") != (calibration is not None):
+        raise DeployError("--quantize int8 needs --calibration STORE (an episode store of the vehicle's sensors)"
+                          if calibration is None else "--calibration is only read with --quantize int8")
     paths = [Path(c) for c in checkpoints]
     if not paths:
         raise DeployError("no checkpoints to export")
@@ -220,6 +259,10 @@ def export_planner(checkpoints: Sequence[str | Path], out: str | Path, method: s
     sonar = (int(sonar_size[0]), int(sonar_size[1]))
     generator = torch.Generator().manual_seed(0)
     batch = torch.export.Dim("batch", min=1, max=4096)
+    quantization: dict[str, Any] = {"mode": quantize}
+    if quantize == "int8":
+        calibration_feeds, quantization["calibration"] = calibration_observations(calibration, camera, sonar)
+        quantization["scheme"] = INT8_SCHEME
 
     out.parent.mkdir(parents=True, exist_ok=True)
     build = make_temporary_dir(out.parent, f".{out.name}.export-")
@@ -232,6 +275,12 @@ def export_planner(checkpoints: Sequence[str | Path], out: str | Path, method: s
             _export_graph(graph, tuple(probe.values()), ENCODER_INPUTS, ENCODER_OUTPUTS,
                           {name: {0: batch} for name in ENCODER_INPUTS}, file)
             _check_against_torch(file, graph, probe, ENCODER_OUTPUTS)
+            if quantize == "int8":
+                fp32 = file.with_suffix(".fp32.onnx")
+                file.rename(fp32)
+                error = quantize_encoder_int8(fp32, file, calibration_feeds)
+                fp32.unlink()
+                quantization["max_latent_difference"] = max(quantization.get("max_latent_difference", 0.0), error)
             with fused.disabled(), torch.no_grad():
                 latents.append(graph(*probe.values()))
             members.append({"seed": model.seed, "file": file.name, "sha256": sha256_file(file),
@@ -243,6 +292,14 @@ def export_planner(checkpoints: Sequence[str | Path], out: str | Path, method: s
                  "previous_command": torch.rand(3, ACTION_DIM, generator=generator) * 0.6 - 0.3,
                  "base_velocity": torch.randn(3, 3, generator=generator) * 0.2,
                  "residual": torch.randn(3, 3, generator=generator) * 0.05}
+        fused_entry = None
+        if len(members) > 1:
+            file = build / FUSED_ENCODERS_FILE
+            fuse_member_encoders([build / m["file"] for m in members], file)
+            separate = np.stack([_run_graph(build / m["file"], probe, ENCODER_OUTPUTS)[0] for m in members])
+            _check_outputs(file, _run_graph(file, probe, [FUSED_LATENTS]), [separate], [FUSED_LATENTS],
+                           "the members' graphs")
+            fused_entry = {"file": file.name, "sha256": sha256_file(file), "seeds": seeds, "output": FUSED_LATENTS}
         scorer, file = ScorerGraph(planner, ensemble), build / SCORER_FILE
         dynamic = {name: {0: batch} for name in SCORER_INPUTS}
         dynamic["latents"] = {1: batch}
@@ -268,7 +325,10 @@ def export_planner(checkpoints: Sequence[str | Path], out: str | Path, method: s
             "outputs": {"encoder": list(ENCODER_OUTPUTS), "scorer": list(SCORER_OUTPUTS)},
             "members": members,
             "scorer": {"file": SCORER_FILE, "sha256": sha256_file(file)},
+            "quantization": quantization,
         }
+        if fused_entry is not None:
+            manifest["fused_encoders"] = fused_entry
         atomic_write_json(build / MANIFEST_FILE, manifest, indent=1)
         _publish(build, out)
     except BaseException:

@@ -4,12 +4,14 @@ An export folder (``aquajepa export --out DIR``) holds::
 
     manifest.json          what the runtime needs besides the graphs (this module's format)
     encoder_seed<S>.onnx   one per ensemble member: raw sensors -> latent z (B, 64)
+    encoders.onnx          (two or more members) every member's encoder in one graph -> latents (M, B, 64)
     scorer.onnx            every member's transition + heads over the candidate library, and the cost
 
 The manifest records the format version, the method, the sensor sizes the encoders take, the
 model image size, horizon and replan interval, the cost weights, the candidate library, the
-residual constants, the execution, each member's proprio normalization and the SHA-256 digests
-of the source checkpoint files and of every graph. :func:`read_manifest` checks all of it and
+residual constants, the execution, each member's proprio normalization, the quantization (absent
+or ``{"mode": "none"}``: float32) and the SHA-256 digests of the source checkpoint files and of
+every graph. :func:`read_manifest` checks all of it and
 names the file or field at fault. Torch-free (numpy is not even needed).
 """
 
@@ -25,6 +27,7 @@ FORMAT = "aquajepa-onnx-planner"
 FORMAT_VERSION = 1
 MANIFEST_FILE = "manifest.json"
 SCORER_FILE = "scorer.onnx"
+FUSED_ENCODERS_FILE = "encoders.onnx"
 
 # Graph input and output names (the export writes them, the runtime feeds and reads them).
 ENCODER_INPUTS = ("camera", "sonar", "proprio", "mask", "dvl_valid")
@@ -96,6 +99,8 @@ def read_manifest(directory: str | Path, verify_digests: bool = True) -> dict[st
     if not isinstance(members, list) or not members:
         raise DeployError(f"{path}: field 'members' must list at least one ensemble member")
     graphs = [(f"members[{i}]", m) for i, m in enumerate(members)] + [("scorer", manifest["scorer"])]
+    if "fused_encoders" in manifest:
+        graphs.append(("fused_encoders", manifest["fused_encoders"]))
     for label, entry in graphs:
         if not isinstance(entry, dict) or "file" not in entry or "sha256" not in entry:
             raise DeployError(f"{path}: field {label} needs 'file' and 'sha256'")

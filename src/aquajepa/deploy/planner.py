@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from aquajepa.deploy.manifest import (
+    ENCODER_INPUTS,
     ENCODER_OUTPUTS,
     SCORER_FILE,
     SCORER_OUTPUTS,
@@ -96,7 +97,8 @@ class OnnxPlanner:
         optimization: onnxruntime graph optimization level (``disable``, ``basic``, ``extended``, ``all``).
 
     ``camera_size`` (H, W) and ``sonar_size`` (beams, bins) are the sensor sizes the graphs take;
-    ``horizon`` K, ``replan_every`` and ``num_candidates`` C come from the manifest.
+    ``horizon`` K, ``replan_every`` and ``num_candidates`` C come from the manifest;
+    ``quantization`` is ``"none"`` (float32 graphs) or ``"int8"`` (``aquajepa export --quantize int8``).
     """
 
     def __init__(self, directory: str | Path, threads: int = 1, optimization: str = "all") -> None:
@@ -126,9 +128,23 @@ class OnnxPlanner:
                               f"replan_every {self.replan_every} (a sequence must span one replan interval)")
         if self.execution not in ("sequence", "first"):
             raise DeployError(f"{self.directory / 'manifest.json'}: unknown execution {self.execution!r}")
-        self.encoders = [_session(self.directory / encoder_file(s), threads, optimization) for s in self.seeds]
+        quantization = manifest.get("quantization") or {"mode": "none"}
+        self.quantization: str = str(quantization.get("mode", "none"))  # "none" (float32) or "int8"
+        fused = manifest.get("fused_encoders")
+        if fused is not None and [int(s) for s in fused.get("seeds", ())] != self.seeds:
+            raise DeployError(f"{self.directory / 'manifest.json'}: fused_encoders seeds {fused.get('seeds')} "
+                              f"are not the members' {self.seeds}")
+        # The fused graph (every member in one run call, ~10-15 % faster on one core) where the export
+        # wrote one, else one session per member; either gives latents (M, B, 64) in the seeds' order.
+        self.fused_encoders = (_session(self.directory / str(fused["file"]), threads, optimization)
+                               if fused is not None else None)
+        self._fused_output = str(fused["output"]) if fused is not None else ""
+        self.encoders = ([] if fused is not None else
+                         [_session(self.directory / encoder_file(s), threads, optimization) for s in self.seeds])
         self.scorer = _session(self.directory / SCORER_FILE, threads, optimization)
         self._encoder_inputs = [{i.name for i in e.get_inputs()} for e in self.encoders]
+        self._fused_inputs = ([n for n in ENCODER_INPUTS if n in {i.name for i in self.fused_encoders.get_inputs()}]
+                              if self.fused_encoders is not None else [])
         self.state: PlannerState | None = None
         self._pending: np.ndarray | None = None  # act(): the commands still to run, (K, 8)
         self._step = 0
@@ -180,6 +196,13 @@ class OnnxPlanner:
         return feeds
 
     # ---------------------------------------------------------------------------------- plan
+    def encode(self, feeds: Mapping[str, np.ndarray]) -> np.ndarray:
+        """Every member's latent (M, B, 64) of checked, batched encoder inputs (``ENCODER_INPUTS``)."""
+        if self.fused_encoders is not None:
+            return self.fused_encoders.run([self._fused_output], {k: feeds[k] for k in self._fused_inputs})[0]
+        return np.stack([encoder.run(list(ENCODER_OUTPUTS), {k: feeds[k] for k in wanted})[0]
+                         for encoder, wanted in zip(self.encoders, self._encoder_inputs, strict=True)])
+
     def plan(self, camera: Any, sonar: Any, proprio: Any, goal_body: Any, dvl_valid: Any,
              mask: Any = None) -> Plan:
         """One replan for B vehicles.
@@ -216,9 +239,7 @@ class OnnxPlanner:
             blended = np.clip(blended, -self.residual_clip, self.residual_clip)
             residual = np.where((valid & state.pending_from_valid)[:, None], blended, residual)
         base = np.where(valid[:, None], dvl_velocity, state.velocity_estimate).astype(np.float32)
-        latents = np.stack([
-            encoder.run(list(ENCODER_OUTPUTS), {k: feeds[k] for k in wanted})[0]
-            for encoder, wanted in zip(self.encoders, self._encoder_inputs, strict=True)])
+        latents = self.encode(feeds)
         candidates, dv, _, costs = self.scorer.run(list(SCORER_OUTPUTS), {
             "latents": latents, "goal_body": feeds["goal_body"], "previous_command": state.previous_command,
             "base_velocity": base, "residual": residual.astype(np.float32)})
