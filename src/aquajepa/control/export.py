@@ -261,6 +261,7 @@ def export_planner(checkpoints: Sequence[str | Path], out: str | Path, method: s
     batch = torch.export.Dim("batch", min=1, max=4096)
     quantization: dict[str, Any] = {"mode": quantize}
     if quantize == "int8":
+        assert calibration is not None  # refused above without --calibration
         calibration_feeds, quantization["calibration"] = calibration_observations(calibration, camera, sonar)
         quantization["scheme"] = INT8_SCHEME
 

@@ -57,7 +57,7 @@ def reorder_gelu_for_fusion(model: Any) -> int:
         one_plus = only_consumer(erf, "Add")
         half_of = one_plus and only_consumer(one_plus, "Mul")
         times_x = half_of and only_consumer(half_of, "Mul")
-        if scaled is None or scaled.op_type != "Div" or times_x is None:
+        if scaled is None or scaled.op_type != "Div" or one_plus is None or half_of is None or times_x is None:
             continue
         x = scaled.input[0]
         half = [name for name in half_of.input if name != one_plus.output[0]]

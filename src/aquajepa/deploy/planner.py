@@ -199,7 +199,9 @@ class OnnxPlanner:
     def encode(self, feeds: Mapping[str, np.ndarray]) -> np.ndarray:
         """Every member's latent (M, B, 64) of checked, batched encoder inputs (``ENCODER_INPUTS``)."""
         if self.fused_encoders is not None:
-            return self.fused_encoders.run([self._fused_output], {k: feeds[k] for k in self._fused_inputs})[0]
+            latents: np.ndarray = self.fused_encoders.run([self._fused_output],
+                                                          {k: feeds[k] for k in self._fused_inputs})[0]
+            return latents
         return np.stack([encoder.run(list(ENCODER_OUTPUTS), {k: feeds[k] for k in wanted})[0]
                          for encoder, wanted in zip(self.encoders, self._encoder_inputs, strict=True)])
 
