@@ -50,6 +50,24 @@ def test_every_preset_builds_a_graph_and_smoke_is_small():
     assert smoke.closed_loop.calibration.enabled and smoke.closed_loop.calibration.controllers == ["blind", "oracle"]
 
 
+def test_the_study_preset_runs_the_full_design_with_every_method_a_claim_needs():
+    study = load_preset("study")
+    cl = study.closed_loop
+    cells = len(cl.layouts) * len(cl.jerlov) * len(cl.regimes)
+    assert cells * cl.replicates == 120 and cl.duration == 55.0
+    assert study.train.seeds == [11, 22, 33] == cl.ensemble.seeds == cl.seedwise.seeds
+    assert study.data.episodes == 150 and study.data.duration == 30.0 and study.data.image_size == [48, 64]
+    # C1 base/state-only, C2 robust/w/o modality dropout, C3 w/o margin, C4 supervised, C5 base/S.
+    needed = {"aquajepa_base", "state_only", "aquajepa_robust", "wo_modality_dropout", "wo_margin",
+              "supervised", "aquajepa_s"}
+    assert needed <= set(study.train.methods)
+    assert {"aquajepa_base", "state_only", "supervised", "reactive"} <= set(cl.ensemble.controllers)
+    assert {"aquajepa_base", "aquajepa_s"} <= set(cl.seedwise.controllers)
+    assert cl.calibration.enabled and cl.calibration.controllers == ["blind", "reactive", "oracle"]
+    assert study.train.epochs == 4  # from the learning curve in docs/results.md
+    assert len(JobGraph(build_jobs(study))) < len(JobGraph(build_jobs(load_preset("paper"))))
+
+
 def test_overrides_are_typed_and_nested():
     preset = load_preset("smoke", ["train.epochs=6", "train.seeds=[11, 22]", "closed_loop.ensemble.seeds=[22]",
                                    "train.resources.gpus=0.5", "data.duration=4.5"])
